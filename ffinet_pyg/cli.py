@@ -7,7 +7,7 @@ import dataclasses
 import typing
 from typing import Optional
 
-from .config import FFINetConfig
+from .config import PAPER_FAITHFUL, FFINetConfig
 
 
 def _parse_bool(text: str) -> bool:
@@ -23,6 +23,10 @@ def add_config_args(parser: argparse.ArgumentParser) -> None:
     """``--config FILE`` and ``--<field> VALUE`` for every :class:`FFINetConfig` field."""
     parser.add_argument("--config", type=str, default=None,
                         help="JSON config file (as saved with every run); flags override it")
+    parser.add_argument("--paper-faithful", action="store_true",
+                        help="start from the paper's own reading of every field this package changes "
+                             "by default (raw metres, no residuals, plain LaneGCN, max-margin score loss, "
+                             "no object type); other flags still override it")
     group = parser.add_argument_group("config overrides (FFINetConfig fields)")
     hints = typing.get_type_hints(FFINetConfig)
     for f in dataclasses.fields(FFINetConfig):
@@ -45,11 +49,16 @@ def given_config_fields(args: argparse.Namespace) -> set:
     """The config fields the user set: every field when a config file was given."""
     if getattr(args, "config", None):
         return {f.name for f in dataclasses.fields(FFINetConfig)}
-    return {f.name for f in dataclasses.fields(FFINetConfig) if getattr(args, f.name, None) is not None}
+    given = {f.name for f in dataclasses.fields(FFINetConfig) if getattr(args, f.name, None) is not None}
+    if getattr(args, "paper_faithful", False):
+        given |= set(PAPER_FAITHFUL)
+    return given
 
 
 def config_from_args(args: argparse.Namespace, base: Optional[FFINetConfig] = None) -> FFINetConfig:
     cfg = FFINetConfig.load(args.config) if getattr(args, "config", None) else (base or FFINetConfig())
+    if getattr(args, "paper_faithful", False):
+        cfg = dataclasses.replace(cfg, **PAPER_FAITHFUL)
     overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(FFINetConfig)
                  if getattr(args, f.name, None) is not None}
     return dataclasses.replace(cfg, **overrides) if overrides else cfg

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Dict, Optional, Tuple, Union
@@ -33,6 +34,14 @@ class FFINetConfig:
     min_valid_steps: Optional[int] = None
     #: total heading change (rad) over a lane segment that makes it a turn.
     turn_threshold: float = 0.5235987755982988  # pi / 6
+    #: left / right lane-node edges as LaneGCN builds them: the nearest node of the
+    #: neighbour segment *or its predecessors and successors*, kept only within
+    #: ``lane_neighbor_max_dist`` m and with headings less than ``lane_neighbor_max_angle``
+    #: apart (LaneGCN's rule, so also the paper's). False: the nearest node of the
+    #: neighbour segment, with no cap (av2's neighbour lists include oncoming lanes).
+    lane_neighbor_filter: bool = True
+    lane_neighbor_max_dist: float = 6.0
+    lane_neighbor_max_angle: float = 0.7853981633974483  # pi / 4
 
     # --- graph (DESIGN.md, paper IV-A: 7 / 6 / 100 m)
     radius_a2l: float = 7.0
@@ -49,6 +58,33 @@ class FFINetConfig:
     #: (the paper gives no depths; 1 and 4 reproduce its Table X counts).
     lane_encoder_layers: int = 1
     l2l_layers: int = 4
+
+    # --- what the model sees (issue 8). The paper feeds raw metres everywhere; each
+    # field below has a "paper" value (see PAPER_FAITHFUL) one flag away.
+    #: current positions p^T_i and lane centres p^{k,c}_xi are divided by this length (m)
+    #: before the current position encoders MLP^1 (paper: 1, raw metres, which a Norm right
+    #: after Linear(2, h) turns into a bearing code).
+    position_scale: float = 50.0
+    #: Delta p of every relative interaction (and L2L edge) is divided by this length (m)
+    #: before MLP^2 (paper: 1).
+    rel_pos_scale: float = 10.0
+    #: the mode endpoints entering the score head's MLP^4 are divided by this length (m)
+    #: (paper: 1).
+    endpoint_scale: float = 10.0
+    #: every relative interaction block keeps its target's input: o_i = e_i + I(...)
+    #: (paper: False; without it a summed neighbourhood drowns the agent's own feature).
+    interaction_residual: bool = True
+    #: a LayerNorm on g_i at the predictor's input. A residual stream's scale grows with depth
+    #: (g's variance reaches ~15 at initialisation), which would drown the endpoint half of
+    #: the score head's input [MLP^4(endpoint), g_i] (paper: False).
+    predictor_input_norm: bool = False
+    #: L2L (and the lane encoder's LaneGCN) get the relative terms (Delta p, Delta theta)
+    #: of every lane edge, as Eq. 10 writes phi(o_xi, o_zeta, Delta p, theta) (paper's
+    #: reference LaneGCN: False).
+    lane_relative: bool = True
+    #: an embedding of the agent's object type (av2's 10 types) is added to e^v_i
+    #: (paper: False).
+    use_object_type: bool = True
 
     # --- ablation switches (Tables V-VIII); a part switched off has no parameters
     #: current fusion: "nearest" (paper), "neighbors" or "none" (Table VII).
@@ -73,6 +109,16 @@ class FFINetConfig:
     cls_margin: float = 0.2
     cls_threshold: float = 2.0
     cls_ignore: float = 0.2
+    #: "max_margin" (paper, LaneGCN: hinge pairs pooled over the batch, only agents whose
+    #: best mode ends within cls_threshold), "cross_entropy" (every loss agent counts
+    #: once: softmax cross-entropy of the scores against its best mode) or
+    #: "soft_cross_entropy" (against softmax(-FDE_k / cls_temperature) over the modes).
+    cls_loss: str = "cross_entropy"
+    cls_temperature: float = 2.0
+    #: weight of a joint winner-takes-all regression term: each scene's loss agents are
+    #: regressed in the one mode index k* of lowest mean endpoint error, so that mode k of
+    #: every agent forms a consistent world k (paper: 0, per-agent WTA only).
+    joint_weight: float = 0.0
 
     # --- training (paper IV-A, LaneGCN's schedule)
     epochs: int = 40
@@ -92,6 +138,15 @@ class FFINetConfig:
             raise ValueError(f"current_fusion must be nearest, neighbors or none, got {self.current_fusion!r}")
         if self.norm not in ("layer", "group", "batch"):
             raise ValueError(f"norm must be layer, group or batch, got {self.norm!r}")
+        if self.cls_loss not in CLS_LOSSES:
+            raise ValueError(f"cls_loss must be one of {CLS_LOSSES}, got {self.cls_loss!r}")
+        for name in ("position_scale", "rel_pos_scale", "endpoint_scale", "lane_neighbor_max_dist",
+                     "cls_temperature"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+        if not (math.isfinite(self.joint_weight) and self.joint_weight >= 0):
+            raise ValueError(f"joint_weight must be >= 0, got {self.joint_weight!r}")
         if any(d < 1 for d in self.lane_dilations) or len(set(self.lane_dilations)) != len(self.lane_dilations):
             raise ValueError(f"lane_dilations must be distinct positive integers, got {self.lane_dilations}")
 
@@ -114,6 +169,11 @@ class FFINetConfig:
     def to_dict(self) -> Dict[str, Any]:
         d = dataclasses.asdict(self)
         return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+    @classmethod
+    def paper_faithful(cls, **overrides: Any) -> "FFINetConfig":
+        """The paper's reading of every field that this package changes by default."""
+        return cls(**{**PAPER_FAITHFUL, **overrides})
 
     @classmethod
     def from_dict(cls, d: Dict[str, Any]) -> "FFINetConfig":
@@ -145,5 +205,17 @@ class FFINetConfig:
 SCENE_FIELDS: Tuple[str, ...] = (
     "num_hist_steps", "num_future_steps", "lane_points", "heading_min_step",
     "min_valid_steps", "turn_threshold", "radius_a2l", "radius_l2a",
-    "radius_a2a", "lane_dilations",
+    "radius_a2a", "lane_dilations", "lane_neighbor_filter", "lane_neighbor_max_dist",
+    "lane_neighbor_max_angle",
+)
+
+CLS_LOSSES = ("max_margin", "cross_entropy", "soft_cross_entropy")
+
+#: The paper's own reading of every field whose default departs from it (issue 8 measured
+#: each departure; README "Forecast quality" gives the figures). ``--paper-faithful`` on
+#: the command line starts from these.
+PAPER_FAITHFUL: Dict[str, Any] = dict(
+    position_scale=1.0, rel_pos_scale=1.0, endpoint_scale=1.0, interaction_residual=False,
+    predictor_input_norm=False,
+    lane_relative=False, use_object_type=False, cls_loss="max_margin", joint_weight=0.0,
 )

@@ -26,15 +26,15 @@ from .cli import add_config_args, config_from_args, given_config_fields
 from .config import FFINetConfig
 from .data.dataset import atomic_write_text
 from .data.errors import SceneError
-from .metrics import ForecastMetrics
+from .metrics import ForecastMetrics, GroupBreakdown, format_breakdown
 from .model import FFINet
 from .runtime import Distributed, UserError, make_loader, open_split, pick_device
 
 
 @torch.no_grad()
 def evaluate_model(model: torch.nn.Module, loader, device: torch.device, progress: bool = False,
-                   desc: str = "evaluate") -> Dict[str, float]:
-    """Metrics of ``model`` over every batch of ``loader``."""
+                   desc: str = "evaluate", breakdown: Optional[GroupBreakdown] = None) -> Dict[str, float]:
+    """Metrics of ``model`` over every batch of ``loader`` (and the per-group ``breakdown``, if given)."""
     from tqdm import tqdm
 
     model.eval()
@@ -43,6 +43,8 @@ def evaluate_model(model: torch.nn.Module, loader, device: torch.device, progres
         batch = batch.to(device)
         out = model(batch)
         metrics.update(out.traj.float(), out.prob.float(), batch)
+        if breakdown is not None:
+            breakdown.update(out.traj.float(), out.prob.float(), batch)
     return metrics.compute()
 
 
@@ -99,6 +101,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument("--workers", type=int, default=0, help="data loader worker processes")
     parser.add_argument("--cache", default=None, help="scene cache root (default: see AV2Dataset)")
     parser.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ... (default: CUDA when present)")
+    parser.add_argument("--breakdown", action="store_true",
+                        help="also print (and write) the metrics of every agent group: focal / scored / other, "
+                             "moving / stopped, object type, with top-1 accuracy and the score-loss pair share")
     add_config_args(parser)
     args = parser.parse_args(argv)
     device = pick_device(args.device)
@@ -113,10 +118,15 @@ def main(argv: Optional[List[str]] = None) -> int:
             model, cfg = None, given or FFINetConfig()
         ds = open_split(args.data_root, args.split, cfg, args.cache, workers=max(1, args.workers))
         loader = make_loader(ds, args.eval_batch_size, False, 0, Distributed(), args.workers)
+        groups: Dict[str, GroupBreakdown] = {}
+        new_groups = lambda: GroupBreakdown(cfg.cls_threshold, cfg.cls_ignore) if args.breakdown else None  # noqa: E731
         if model is not None:
-            rows["FFINet"] = evaluate_model(model, loader, device, progress=True, desc="FFINet")
+            groups["FFINet"] = new_groups()
+            rows["FFINet"] = evaluate_model(model, loader, device, progress=True, desc="FFINet",
+                                            breakdown=groups["FFINet"])
+        groups["constant velocity"] = new_groups()
         rows["constant velocity"] = evaluate_model(ConstantVelocity(cfg.num_future_steps), loader, device,
-                                                   desc="constant velocity")
+                                                   desc="constant velocity", breakdown=groups["constant velocity"])
     except (UserError, CheckpointError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -124,6 +134,9 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     print(format_tables(rows))
+    breakdown = {name: g.compute() for name, g in groups.items()} if args.breakdown else None
+    if breakdown is not None:
+        print("\n" + format_breakdown(breakdown))
     print(f"\n{len(ds)} scenes of {args.data_root}/{args.split} in {time.perf_counter() - start:.1f} s")
     if args.out:
         main_row = rows["FFINet"] if model is not None else rows["constant velocity"]
@@ -132,6 +145,8 @@ def main(argv: Optional[List[str]] = None) -> int:
                         "split": args.split, "data_root": str(args.data_root),
                         "checkpoint": args.checkpoint, "baseline": rows["constant velocity"],
                         "config": cfg.to_dict()})
+        if breakdown is not None:
+            payload["breakdown"] = breakdown
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(json.dumps(payload, indent=2, default=float) + "\n", args.out)
         print(f"wrote {args.out}")

@@ -9,10 +9,20 @@ r"""The training loss (paper Sec. III-E, IV-A).
 * :math:`\mathcal{L}_{reg}`: smooth-L1 of mode :math:`k^*` over all valid steps (summed over
   x, y; mean over valid steps);
 * :math:`\mathcal{L}_{end}`: smooth-L1 of mode :math:`k^*` at the last valid step (mean over agents);
-* :math:`\mathcal{L}_{cls}`: LaneGCN's max-margin loss: for agents whose best mode ends within
-  ``cls_threshold`` of the truth, every mode ending more than ``cls_ignore`` worse must score at
-  least ``cls_margin`` below :math:`k^*`; mean hinge over those pairs;
-* :math:`\mathcal{L}^c_{reg}`: smooth-L1 of the initial prediction over valid steps.
+* :math:`\mathcal{L}_{cls}`, ``cls_loss="max_margin"`` (the paper's, LaneGCN's): for agents whose
+  best mode ends within ``cls_threshold`` of the truth, every mode ending more than ``cls_ignore``
+  worse must score at least ``cls_margin`` below :math:`k^*`; mean hinge over those pairs, pooled
+  over the batch. Early in training only agents that barely move have a mode within 2 m, and each
+  adds up to :math:`K-1` pairs, so the score head learns from stopped agents. ``"cross_entropy"``:
+  :math:`-\log \operatorname{softmax}(s_i)_{k^*}`, once per loss agent (the default);
+  ``"soft_cross_entropy"``: the same against the soft target
+  :math:`\operatorname{softmax}_k(-\mathrm{FDE}_{ik} / \tau)`, ``cls_temperature`` :math:`\tau` (m), which
+  ranks modes by expected error rather than by how often each is exactly the best;
+* :math:`\mathcal{L}^c_{reg}`: smooth-L1 of the initial prediction over valid steps;
+* optional (``joint_weight`` :math:`\mu > 0`): :math:`+\,\mu\mathcal{L}_{joint}`, the smooth-L1 of
+  every loss agent of a scene in the one mode :math:`k^*_b` whose mean endpoint error over the
+  scene's loss agents is lowest (winner takes all over *worlds*), which aligns mode :math:`k`
+  across the agents of a scene for the multi-agent metrics.
 
 Only agents whose ``loss_mask`` is set count; invalid future steps are masked out.
 """
@@ -24,19 +34,22 @@ from typing import Dict, Optional
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+from torch_geometric.utils import scatter
 
 from .config import FFINetConfig
 from .model import FFINetOutput
 
 
 class FFINetLoss(nn.Module):
-    """``loss(out, batch)`` -> ``{"total", "reg", "end", "cls", "init", "num_agents"}``.
+    """``loss(out, batch)`` -> ``{"total", "reg", "end", "cls", "init", "joint", "num_agents"}``.
 
     :meth:`partial` returns the sums and the counts they are divided by, so that a
     distributed run can divide by counts summed over every process and get exactly the
     loss of one process holding the whole batch.
     """
 
+    #: ``pairs``: the terms :math:`\mathcal{L}_{cls}` is divided by (hinge pairs with
+    #: ``max_margin``, agents with ``cross_entropy``).
     COUNTS = ("steps", "agents", "pairs")
 
     def __init__(self, config: FFINetConfig) -> None:
@@ -50,7 +63,7 @@ class FFINetLoss(nn.Module):
         y, mask = agent.y[keep], agent.y_mask[keep]                     # [M, T_p, 2], [M, T_p]
         traj, logits = out.traj[keep], out.logits[keep]                 # [M, K, T_p, 2], [M, K]
         zero = out.traj.sum() * 0.0
-        sums = {"reg": zero, "end": zero, "cls": zero, "init": zero}
+        sums = {"reg": zero, "end": zero, "cls": zero, "init": zero, "joint": zero}
         counts = {"steps": zero.detach(), "agents": zero.detach(), "pairs": zero.detach()}
         if y.size(0) == 0:
             return {**sums, **counts}
@@ -67,15 +80,28 @@ class FFINetLoss(nn.Module):
         m = mask.unsqueeze(-1).to(y.dtype)
         sums["reg"] = (F.smooth_l1_loss(best_traj, y, reduction="none") * m).sum()
         sums["end"] = F.smooth_l1_loss(end_pred[rows, best], end_true, reduction="none").sum()
-        margin = logits[rows, best].unsqueeze(1) - logits                # s_k* - s_k
-        pairs = (end_dist.min(1).values < cfg.cls_threshold).unsqueeze(1) & (
-            end_dist - end_dist.min(1, keepdim=True).values > cfg.cls_ignore)
-        hinge = torch.relu(cfg.cls_margin - margin[pairs])
-        sums["cls"] = hinge.sum()
+        if cfg.cls_loss in ("cross_entropy", "soft_cross_entropy"):
+            target = (best if cfg.cls_loss == "cross_entropy"
+                      else torch.softmax(-end_dist.detach() / cfg.cls_temperature, -1))
+            sums["cls"] = F.cross_entropy(logits, target, reduction="sum")
+            num_cls = torch.tensor(float(y.size(0)), device=y.device)
+        else:
+            margin = logits[rows, best].unsqueeze(1) - logits            # s_k* - s_k
+            pairs = (end_dist.min(1).values < cfg.cls_threshold).unsqueeze(1) & (
+                end_dist - end_dist.min(1, keepdim=True).values > cfg.cls_ignore)
+            hinge = torch.relu(cfg.cls_margin - margin[pairs])
+            sums["cls"] = hinge.sum()
+            num_cls = (hinge > 0).sum().to(y.dtype)
         if out.init_traj is not None:
             sums["init"] = (F.smooth_l1_loss(out.init_traj[keep], y, reduction="none") * m).sum()
+        if cfg.joint_weight > 0:
+            batch = agent.batch[keep] if hasattr(agent, "batch") else torch.zeros_like(best)
+            scenes, scene_of = torch.unique(batch, return_inverse=True)
+            world = scatter(end_dist.detach(), scene_of, 0, dim_size=scenes.numel(), reduce="mean")   # [B', K]
+            joint_traj = traj[rows, world.argmin(1)[scene_of]]
+            sums["joint"] = (F.smooth_l1_loss(joint_traj, y, reduction="none") * m).sum()
         counts = {"steps": mask.sum().to(y.dtype), "agents": torch.tensor(float(y.size(0)), device=y.device),
-                  "pairs": (hinge > 0).sum().to(y.dtype)}
+                  "pairs": num_cls}
         return {**sums, **counts}
 
     def combine(self, part: Dict[str, Tensor], counts: Optional[Dict[str, Tensor]] = None) -> Dict[str, Tensor]:
@@ -84,8 +110,10 @@ class FFINetLoss(nn.Module):
         c = {k: (counts or part)[k].clamp(min=1) for k in self.COUNTS}
         reg, init = part["reg"] / c["steps"], part["init"] / c["steps"]
         end, cls = part["end"] / c["agents"], part["cls"] / c["pairs"]
-        total = reg + cfg.endpoint_weight * end + cfg.cls_weight * cls + cfg.init_weight * init
-        return {"total": total, "reg": reg, "end": end, "cls": cls, "init": init,
+        joint = part["joint"] / c["steps"]
+        total = (reg + cfg.endpoint_weight * end + cfg.cls_weight * cls + cfg.init_weight * init
+                 + cfg.joint_weight * joint)
+        return {"total": total, "reg": reg, "end": end, "cls": cls, "init": init, "joint": joint,
                 "num_agents": int(part["agents"].item())}
 
     def forward(self, out: FFINetOutput, data) -> Dict[str, Tensor]:

@@ -25,10 +25,14 @@ from pathlib import Path
 from typing import List, Optional
 
 #: CPU-sized model for the bounded main job: the paper's architecture, narrower and with
-#: coarser lane nodes (5 centerline points a segment), trained for a few epochs.
-CPU_PRESET = dict(hidden=32, lane_points=5, batch_size=16, epochs=4, lr_decay_epoch=3)
+#: coarser lane nodes (5 centerline points a segment), trained for three epochs, the last at
+#: the decayed learning rate (the paper's step schedule, shortened). On 2 cores an epoch of
+#: the default data takes about 4.4 minutes with its validation, so three fit the 14-minute budget.
+CPU_PRESET = dict(hidden=32, lane_points=5, batch_size=16, epochs=3, lr_decay_epoch=2)
 DEFAULT_DATA = Path("data/sumo")
 DEFAULT_COUNTS = {"train": 3000, "val": 300}
+#: metrics reported as FFINet / constant velocity after the main job.
+RATIO_KEYS = ("minFDE_k6", "brier_minFDE_k6", "minFDE_k1", "avgMinFDE", "avgMinADE", "actorCR")
 
 
 def ensure_default_data(root: Path, counts, seed: int, workers: int) -> None:
@@ -95,24 +99,31 @@ def main(argv: Optional[List[str]] = None) -> int:
         return code
     metrics_file = out / "metrics.json"
     code = evaluate.main(["--data-root", str(root), "--split", "val", "--checkpoint", str(run / "best.pt"),
-                          "--out", str(metrics_file)])
+                          "--out", str(metrics_file), "--breakdown"])
     if code != 0:
         return code
     metrics = json.loads(metrics_file.read_text())
     base = metrics["baseline"]
     ratio = metrics["minFDE_k6"] / base["minFDE_k6"] if base["minFDE_k6"] else float("nan")
+    ratios = {k: metrics[k] / base[k] if base.get(k) else float("nan") for k in RATIO_KEYS}
     from .evaluate import format_tables
+    from .metrics import format_breakdown
 
     tables = format_tables({"FFINet": metrics, "constant velocity": base})
+    tables += "\n\nFFINet / constant velocity: " + ", ".join(f"{k} {v:.2f}x" for k, v in ratios.items())
+    if "breakdown" in metrics:
+        tables += "\n\n" + format_breakdown(metrics["breakdown"])
     atomic_write_text(tables + "\n", out / "metrics.txt")
     visualize.main(["--data-root", str(root), "--split", "val", "--checkpoint", str(run / "best.pt"),
                     "--out", str(out / "figures"), "--num", str(args.figures)])
     summary = {"data_root": str(root), "preset": preset, "config": cfg.to_dict(),
                "minutes_total": (time.perf_counter() - start) / 60, "minFDE_k6_vs_constant_velocity": ratio,
+               "vs_constant_velocity": ratios,
                "actorCR": metrics["actorCR"], "actorCR_constant_velocity": base["actorCR"],
                "metrics": {k: v for k, v in metrics.items() if not isinstance(v, dict)},
                "baseline": base, "checkpoint": str(run / "best.pt")}
     atomic_write_text(json.dumps(summary, indent=2, default=float) + "\n", out / "summary.json")
+    print("\nFFINet / constant velocity: " + ", ".join(f"{k} {v:.2f}x" for k, v in ratios.items()))
     print(f"\nFFINet minFDE (K=6) is {ratio:.2f} x the constant-velocity baseline's; actorCR "
           f"{metrics['actorCR']:.3f} vs {base['actorCR']:.3f}")
     print(f"results in {out}/: metrics.txt (tables), metrics.json, summary.json, figures/, run/ (checkpoints, "

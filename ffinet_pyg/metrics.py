@@ -25,6 +25,7 @@ valid steps: ADE over them, FDE at the last one (``av2``'s functions on the trun
 
 from __future__ import annotations
 
+import math
 from typing import Dict, Optional
 
 import torch
@@ -147,3 +148,113 @@ class ForecastMetrics:
 def rotate_future(agent) -> Tensor:
     """Ground-truth futures ``[N, T_p, 2]`` in the scene frame."""
     return rotate(agent.y, agent.heading[:, None]) + agent.pos[:, None]
+
+
+# ------------------------------------------------------------ per-group diagnosis
+#: the per-agent metrics a :class:`GroupBreakdown` keeps, with ``top1`` (the most probable mode
+#: is the best of the K) on top of :func:`single_agent_metrics`.
+BREAKDOWN_KEYS = ("brier_minFDE_k6", "minFDE_k6", "minADE_k6", "MR_k6", "minFDE_k1", "minADE_k1", "top1")
+#: an agent whose ground truth ends within this distance (m) of where it stands counts as stopped.
+STOPPED_DISTANCE = 2.0
+
+
+class GroupBreakdown:
+    """Per-agent metrics summed per agent group, for ``evaluate --breakdown``.
+
+    Every agent with a future counts (not only the focal one). Groups: the track category
+    (``focal`` / ``scored`` / ``other``), the motion (``moving`` / ``stopped``: the truth ends
+    within :data:`STOPPED_DISTANCE` of the current position) and the object type. It also counts the
+    pairs LaneGCN's max-margin score loss would form on the loss agents (``cls_threshold``,
+    ``cls_ignore``) and how many of them come from stopped agents.
+    """
+
+    def __init__(self, cls_threshold: float = 2.0, cls_ignore: float = 0.2) -> None:
+        self.cls_threshold, self.cls_ignore = cls_threshold, cls_ignore
+        self.sums: Dict[str, Dict[str, float]] = {}
+        self.counts: Dict[str, int] = {}
+        self.pairs = {"stopped": 0, "moving": 0}
+
+    @staticmethod
+    def groups(data) -> Dict[str, Tensor]:
+        """Boolean masks ``[N]`` of every group, over the agents with a future."""
+        from .data.av2_reader import OBJECT_TYPES
+
+        agent = data["agent"]
+        has = agent.y_mask.any(1)
+        steps = torch.arange(agent.y_mask.size(1), device=agent.y.device)
+        last = torch.where(agent.y_mask, steps, -1).max(1).values.clamp(min=0)
+        travelled = agent.y[torch.arange(agent.y.size(0), device=agent.y.device), last].norm(dim=-1)
+        stopped = travelled < STOPPED_DISTANCE
+        out = {"all": has, "focal": has & (agent.category == FOCAL_TRACK),
+               "scored": has & (agent.category == SCORED_TRACK),
+               "other": has & (agent.category != FOCAL_TRACK) & (agent.category != SCORED_TRACK),
+               "moving": has & ~stopped, "stopped": has & stopped}
+        for i, name in enumerate(OBJECT_TYPES):
+            out[f"type:{name}"] = has & (agent.object_type == i)
+        return out
+
+    @torch.no_grad()
+    def update(self, traj: Tensor, prob: Tensor, data) -> None:
+        """``traj [N, K, T_p, 2]`` in the agent frame (distances do not depend on the frame)."""
+        agent = data["agent"]
+        groups = self.groups(data)
+        has = groups["all"]
+        if not has.any():
+            return
+        per = single_agent_metrics(traj[has], prob[has], agent.y[has], agent.y_mask[has])
+        _, fde = displacement_errors(traj[has], agent.y[has], agent.y_mask[has])
+        per["top1"] = (prob[has].argmax(-1) == fde.argmin(-1)).to(fde.dtype)
+        if traj.size(1) == 1:                     # one mode: top-1 accuracy says nothing
+            per["top1"] = torch.full_like(per["top1"], float("nan"))
+        for name, mask in groups.items():
+            sel = mask[has]
+            n = int(sel.sum())
+            if n == 0:
+                continue
+            acc = self.sums.setdefault(name, {k: 0.0 for k in BREAKDOWN_KEYS})
+            for k in BREAKDOWN_KEYS:
+                acc[k] += float(per[k][sel].sum())
+            self.counts[name] = self.counts.get(name, 0) + n
+        # the pairs of the max-margin loss (losses.FFINetLoss, cls_loss="max_margin")
+        loss = agent.loss_mask[has]
+        best = fde.min(1, keepdim=True).values
+        pairs = ((best < self.cls_threshold) & (fde - best > self.cls_ignore)).sum(1) * loss
+        stopped = groups["stopped"][has]
+        self.pairs["stopped"] += int(pairs[stopped].sum())
+        self.pairs["moving"] += int(pairs[~stopped].sum())
+
+    def compute(self) -> Dict[str, Dict[str, float]]:
+        out: Dict[str, Dict[str, float]] = {}
+        for name, acc in self.sums.items():
+            n = self.counts[name]
+            out[name] = {"agents": n, **{k: v / n for k, v in acc.items()}}
+        total = self.pairs["stopped"] + self.pairs["moving"]
+        out["cls_pairs"] = {"pairs": total, "stopped_share": self.pairs["stopped"] / total if total else float("nan")}
+        return out
+
+
+def format_breakdown(rows: Dict[str, Dict[str, Dict[str, float]]]) -> str:
+    """One line per agent group and method: ``rows[method] = GroupBreakdown.compute()``."""
+    cols = [("agents", "agents", "d"), ("brier_minFDE_k6", "b-minFDE(6)", ".3f"), ("minFDE_k6", "minFDE(6)", ".3f"),
+            ("MR_k6", "MR(6)", ".3f"), ("minADE_k6", "minADE(6)", ".3f"), ("minFDE_k1", "minFDE(1)", ".3f"),
+            ("top1", "top-1 acc", ".3f")]
+    methods = list(rows)
+    order = [g for g in next(iter(rows.values())) if g != "cls_pairs"]
+    width = max(len(m) for m in methods) + 2
+    gw = max(len(g) for g in order) + 2
+    lines = ["Per agent group (every agent with a future; top-1 acc: the most probable mode is the best one)",
+             f"{'group':<{gw}}{'method':<{width}}" + "".join(f"{label:>13}" for _, label, _ in cols)]
+    for g in order:
+        for m in methods:
+            r = rows[m].get(g)
+            if r is None:
+                continue
+            lines.append(f"{g:<{gw}}{m:<{width}}" + "".join(
+                f"{int(r[k]):>13d}" if fmt == "d" else f"{'-':>13}" if math.isnan(r[k]) else f"{r[k]:>13{fmt}}"
+                for k, _, fmt in cols))
+    for m in methods:
+        p = rows[m].get("cls_pairs")
+        if p and p["pairs"]:
+            lines.append(f"{m}: max-margin score-loss pairs {p['pairs']}, {100 * p['stopped_share']:.1f} % from "
+                         f"stopped agents")
+    return "\n".join(lines)

@@ -7,6 +7,11 @@ Data path::
     agent.pos, lane.pos ─MLP^1─> z^p ─CurrentFusion─> e^p ─┘                                 │
                                                             GlobalFusion(f_i, o_ξ) ─> g_i ─> Predictor
 
+Beyond the paper (each one flag away, see :data:`~ffinet_pyg.config.PAPER_FAITHFUL`): inputs in
+metres are divided by fixed lengths (``position_scale``, ``rel_pos_scale``, ``endpoint_scale``),
+relative interaction blocks are residual, L2L edges carry their relative terms, and an object-type
+embedding joins :math:`\mathbf{e}^v_i`.
+
 Outputs are in each agent's own frame; :meth:`FFINetOutput.to_scene` and
 :meth:`FFINetOutput.to_city` map them back with what the graph kept.
 """
@@ -20,6 +25,7 @@ import torch
 from torch import Tensor, nn
 
 from .config import FFINetConfig
+from .data.av2_reader import OBJECT_TYPES
 from .data.graph import L2L
 from .geometry import rotate
 from .modules.current_fusion import CurrentFusion
@@ -27,6 +33,7 @@ from .modules.encoders import LaneVectorEncoder, TrajectoryEncoder
 from .modules.future_feedback import FutureFeedback
 from .modules.interaction import GlobalFusion, ObservationInteraction
 from .modules.predictor import MultiModalPredictor
+from .nn.lane_gcn import LaneGCNConv, lane_edge_attr, relation_adjacency
 from .nn.mlp import MLP1
 
 
@@ -67,41 +74,58 @@ class FFINet(nn.Module):
         super().__init__()
         self.config = cfg = config or FFINetConfig()
         h, norm, rel = cfg.hidden, cfg.norm, cfg.use_relative
+        lane_edge_dim = 4 if cfg.lane_relative and cfg.use_relative else 0   # "w/o relatives" drops them too
+        block = dict(residual=cfg.interaction_residual, pos_scale=cfg.rel_pos_scale)
         self.trajectory_encoder = TrajectoryEncoder(3, cfg.num_hist_steps - 1, h)
-        self.lane_encoder = LaneVectorEncoder(h, cfg.num_lane_relations, cfg.lane_encoder_layers, norm)
+        if cfg.use_object_type:
+            self.object_type = nn.Embedding(len(OBJECT_TYPES), h)
+        self.lane_encoder = LaneVectorEncoder(h, cfg.num_lane_relations, cfg.lane_encoder_layers, norm, lane_edge_dim)
         if cfg.use_current_positions:
             self.agent_position_encoder = MLP1(2, h, norm)
             self.lane_position_encoder = MLP1(2, h, norm)
             self.current_fusion = CurrentFusion(h, cfg.current_fusion, norm)
-        self.observation = ObservationInteraction(h, cfg.num_lane_relations, cfg.l2l_layers, rel, norm)
+        self.observation = ObservationInteraction(h, cfg.num_lane_relations, cfg.l2l_layers, rel, norm,
+                                                  lane_edge_dim=lane_edge_dim, **block)
         if cfg.use_future_feedback:
             self.future_feedback = FutureFeedback(h, cfg.num_future_steps, cfg.use_feedback,
-                                                  cfg.use_future_interaction, cfg.use_feedforward, rel, norm)
+                                                  cfg.use_future_interaction, cfg.use_feedforward, rel, norm, **block)
         if cfg.use_global_fusion:
-            self.global_fusion = GlobalFusion(h, cfg.num_lane_relations, cfg.l2l_layers, rel, norm)
-        self.predictor = MultiModalPredictor(h, cfg.num_modes, cfg.num_future_steps, norm)
+            self.global_fusion = GlobalFusion(h, cfg.num_lane_relations, cfg.l2l_layers, rel, norm,
+                                              lane_edge_dim=lane_edge_dim, **block)
+        self.predictor = MultiModalPredictor(h, cfg.num_modes, cfg.num_future_steps, norm, cfg.endpoint_scale,
+                                             cfg.predictor_input_norm)
 
     def forward(self, data) -> FFINetOutput:
         cfg = self.config
         agent, lane = data["agent"], data["lane"]
         seq = torch.cat([agent.x, agent.x_mask.unsqueeze(-1).to(agent.x.dtype)], -1)   # [z^t, a^t]
         e_v = self.trajectory_encoder(seq)                                             # e^v_i
+        if cfg.use_object_type:
+            e_v = e_v + self.object_type(agent.object_type)
         l2l = data[L2L]
-        e_v_lane = self.lane_encoder(lane, l2l.edge_index, l2l.relation)               # e^v_ξ
+        # the lane topology as one sparse [N_lane * R, N_lane] matrix, shared by every LaneGCN layer
+        adj = relation_adjacency(l2l.edge_index, l2l.relation, lane.num_nodes, cfg.num_lane_relations)
+        l2l_sum = None                                                                 # Σ_ζ [Δp_ξζ, θ_ξζ] per relation
+        if cfg.lane_relative and cfg.use_relative:
+            attr = lane_edge_attr(lane.pos, lane.heading, l2l.edge_index, cfg.rel_pos_scale)
+            l2l_sum = LaneGCNConv.sum_edge_terms(attr, l2l.edge_index, l2l.relation, lane.num_nodes,
+                                                 cfg.num_lane_relations)
+        lane_graph = dict(edge_sum=l2l_sum, adj=adj)
+        e_v_lane = self.lane_encoder(lane, l2l.edge_index, l2l.relation, **lane_graph)  # e^v_ξ
         e_agent, e_lane = e_v, e_v_lane
         if cfg.use_current_positions:
-            z_agent = self.agent_position_encoder(agent.pos)                           # z^p_i
-            z_lane = self.lane_position_encoder(lane.pos)                              # z^p_ξ
+            z_agent = self.agent_position_encoder(agent.pos / cfg.position_scale)      # z^p_i
+            z_lane = self.lane_position_encoder(lane.pos / cfg.position_scale)         # z^p_ξ
             p_agent, p_lane = self.current_fusion(z_agent, z_lane, data)               # e^p
             e_agent, e_lane = e_agent + p_agent, e_lane + p_lane                       # Eq. 9
-        o_agent, o_lane = self.observation(e_agent, e_lane, data)                      # Eq. 10
+        o_agent, o_lane = self.observation(e_agent, e_lane, data, **lane_graph)       # Eq. 10
         init = None
         f_agent = o_agent
         if cfg.use_future_feedback:
             f_agent, init = self.future_feedback(e_v, o_agent, data)                   # f_i
         g_agent = f_agent
         if cfg.use_global_fusion:
-            g_agent, _ = self.global_fusion(f_agent, o_lane, data)                     # g_i
+            g_agent, _ = self.global_fusion(f_agent, o_lane, data, **lane_graph)      # g_i
         traj, logits = self.predictor(g_agent)
         return FFINetOutput(traj, logits, init)
 

@@ -7,7 +7,8 @@
 The paper's schedule is the default: Adam, lr 1e-3 decayed to 1e-4 at epoch 32 of 40, global
 batch 64. ``--epochs E`` alone scales the decay epoch with it (round(32/40 E)). Every epoch
 ends with validation (when the validation split exists) and an atomic checkpoint
-``RUN_DIR/last.pt``; ``RUN_DIR/best.pt`` keeps the epoch of lowest validation minFDE (K=6).
+``RUN_DIR/last.pt``; ``RUN_DIR/best.pt`` keeps the epoch of lowest validation brier-minFDE (K=6),
+the paper's headline metric.
 ``--resume`` continues from ``last.pt`` with the checkpoint's own config; flags that would
 change it are refused rather than silently applied. Logs: ``RUN_DIR/metrics.csv`` (one row an
 epoch), ``RUN_DIR/steps.csv`` (one row a step), ``RUN_DIR/config.json`` and
@@ -43,7 +44,9 @@ from .losses import FFINetLoss
 from .model import FFINet
 from .runtime import Distributed, UserError, make_loader, open_split, pick_device
 
-LOSS_KEYS = ("total", "reg", "end", "cls", "init")
+LOSS_KEYS = ("total", "reg", "end", "cls", "init", "joint")
+#: the validation metric that picks ``best.pt``: the paper's headline metric.
+SELECT_METRIC = "val_brier_minFDE_k6"
 
 
 class TrainingStopped(RuntimeError):
@@ -255,7 +258,7 @@ class Trainer:
             row["step"] = self.step
             if self.dist.is_main:
                 row.update(self._validate())
-                score = row.get("val_minFDE_k6", row["train_total"])
+                score = row.get(SELECT_METRIC, row["train_total"])
                 improved = self.best is None or (math.isfinite(score) and score < self.best)
                 if improved:
                     self.best = score
@@ -267,14 +270,14 @@ class Trainer:
                     save_checkpoint(self.out / "best.pt", model=self.model, optimizer=None, config=self.cfg,
                                     epoch=epoch + 1, step=self.step, extra=extra)
                 self._write_epoch(row)
-                shown = {k: row[k] for k in ("train_total", "val_minADE_k6", "val_minFDE_k6", "val_MR_k6",
+                shown = {k: row[k] for k in ("train_total", "val_brier_minFDE_k6", "val_minFDE_k6", "val_minFDE_k1",
                                              "val_avgMinFDE", "val_actorCR") if k in row}
                 print(f"epoch {epoch + 1}: " + ", ".join(f"{k} {v:.3f}" for k, v in shown.items())
                       + (" (best)" if improved else ""))
             self.dist.barrier()
             epoch_seconds.append(time.perf_counter() - epoch_start)
         summary = {"out": str(self.out), "epochs": self.cfg.epochs, "steps": self.step,
-                   "best_val_minFDE_k6" if self.val_set is not None else "best_train_loss": self.best,
+                   "best_val_brier_minFDE_k6" if self.val_set is not None else "best_train_loss": self.best,
                    "last": self.history[-1] if self.history else {},
                    "seconds_this_session": time.perf_counter() - run_start, "stopped_by_time_limit": stopped_early,
                    "world_size": self.dist.world_size, "device": str(self.device), "config": self.cfg.to_dict()}

@@ -59,11 +59,16 @@ def test_train_evaluate_predict_visualize(data_root, tmp_path):
 
     metrics_file = tmp_path / "metrics.json"
     res = run_module("ffinet_pyg.evaluate", "--data-root", data_root, "--split", "val",
-                     "--checkpoint", run / "best.pt", "--out", metrics_file)
+                     "--checkpoint", run / "best.pt", "--out", metrics_file, "--breakdown")
     assert res.returncode == 0, res.stderr
-    for label in ("b-minFDE(6)", "minFDE(1)", "avgMinFDE", "actorCR", "constant velocity", "FFINet"):
+    for label in ("b-minFDE(6)", "minFDE(1)", "avgMinFDE", "actorCR", "constant velocity", "FFINet",
+                  "Per agent group", "top-1 acc", "stopped", "type:vehicle"):
         assert label in res.stdout
     metrics = json.loads(metrics_file.read_text())
+    groups = metrics["breakdown"]["FFINet"]
+    assert groups["focal"]["agents"] == 3
+    assert groups["moving"]["agents"] + groups["stopped"]["agents"] == groups["all"]["agents"]
+    assert abs(groups["focal"]["minFDE_k6"] - metrics["minFDE_k6"]) < 1e-4   # the same agents, the same metric
     keys = ["minADE_k1", "minFDE_k1", "MR_k1", "minADE_k6", "minFDE_k6", "MR_k6", "brier_minFDE_k6",
             "avgMinADE", "avgMinFDE", "actorMR", "actorCR", "avgBrierMinFDE", "num_scenarios"]
     assert all(np.isfinite(metrics[k]) for k in keys) and metrics["num_scenarios"] == 3

@@ -153,3 +153,58 @@ def test_batch_has_no_cross_scene_edges_and_matches_per_batch_build(synthetic_ro
     torch.testing.assert_close(wrap_angle(rel_heading - batch[A2L].rel_heading),
                                torch.zeros_like(rel_heading), atol=1e-5, rtol=0)
     assert batch[L2L].relation.max() < len(lane_relation_names(CFG.lane_dilations))
+
+
+def brute_filtered_side_edges(successor, nb, pos, heading, n, max_dist, max_angle):
+    """Reference for LaneGCN's left / right rule: loop over every node."""
+    preds = {s: set() for s in range(len(nb))}
+    succs = {s: set() for s in range(len(nb))}
+    for a, b in successor:
+        succs[int(a)].add(int(b))
+        preds[int(b)].add(int(a))
+    edges = set()
+    for s in range(len(nb)):
+        if nb[s] < 0:
+            continue
+        segs = ({int(nb[s])} | preds[int(nb[s])] | succs[int(nb[s])]) - {s}
+        cand = [c * n + j for c in sorted(segs) for j in range(n)]
+        for k in range(n):
+            node = s * n + k
+            dist = [float(((pos[c] - pos[node]) ** 2).sum()) for c in cand]
+            best = cand[int(np.argmin(dist))]
+            dtheta = float((heading[best] - heading[node] + np.pi) % (2 * np.pi) - np.pi)
+            if min(dist) < max_dist ** 2 and abs(dtheta) < max_angle:
+                edges.add((best, node))
+    return edges
+
+
+def test_lane_neighbor_filter_equals_reference_and_drops_oncoming_lanes(sample_files):
+    from ffinet_pyg.data import read_map
+    from ffinet_pyg.data.decompose import decompose_lanes
+
+    lanes = read_map(sample_files[1])
+    cfg = FFINetConfig()
+    node = decompose_lanes(lanes, np.zeros(2), 0.0, cfg)
+    pos = torch.as_tensor(node["pos"], dtype=torch.float32)
+    heading = torch.as_tensor(node["heading"], dtype=torch.float32)
+    n = cfg.lane_points - 1
+    names = lane_relation_names(cfg.lane_dilations)
+    plain = lane_topology(lanes.successor, lanes.left_neighbor, lanes.right_neighbor, pos, n, cfg.lane_dilations)
+    got = lane_topology(lanes.successor, lanes.left_neighbor, lanes.right_neighbor, pos, n, cfg.lane_dilations,
+                        lane_heading=heading, neighbor_filter=True)
+    oncoming = {}
+    for side, nb in (("left", lanes.left_neighbor), ("right", lanes.right_neighbor)):
+        r = names.index(side)
+        ref = brute_filtered_side_edges(lanes.successor, nb, pos, heading, n, cfg.lane_neighbor_max_dist,
+                                        cfg.lane_neighbor_max_angle)
+        assert as_pairs(got["edge_index"][:, got["relation"] == r]) == ref, side
+        # the unfiltered rule links oncoming lanes on this real map; the filter never does
+        for name, topo in (("plain", plain), ("filtered", got)):
+            src, dst = topo["edge_index"][:, topo["relation"] == r]
+            d = torch.remainder(heading[src] - heading[dst] + np.pi, 2 * np.pi) - np.pi
+            oncoming[name, side] = int((d.abs() > np.pi / 2).sum())
+    assert oncoming["plain", "left"] + oncoming["plain", "right"] > 0
+    assert oncoming["filtered", "left"] == oncoming["filtered", "right"] == 0
+    # predecessor / successor edges are the same with and without the filter
+    pre_suc = got["relation"] < 2 * len(cfg.lane_dilations)
+    assert torch.equal(got["edge_index"][:, pre_suc], plain["edge_index"][:, plain["relation"] < 2 * len(cfg.lane_dilations)])

@@ -72,3 +72,52 @@ def test_multi_agent_metrics_equal_av2_world_functions(seed):
         brier = av2m.compute_world_brier_fde(f, gt, world_prob)[best]
         assert got["avgBrierMinFDE"][b].item() == pytest.approx(brier, abs=1e-9)
     assert got["actorCR"][0].item() > 0   # the planted collision is seen
+
+
+def test_group_breakdown_against_a_loop():
+    """Per-group metrics, top-1 accuracy and the max-margin pair share, agent by agent."""
+    from types import SimpleNamespace
+
+    from ffinet_pyg.data.av2_reader import FOCAL_TRACK, OBJECT_TYPES, SCORED_TRACK
+    from ffinet_pyg.metrics import GroupBreakdown
+
+    g = torch.Generator().manual_seed(3)
+    n, k, tp = 40, 6, 12
+    y = torch.cumsum(torch.randn(n, tp, 2, generator=g) * torch.rand(n, 1, 1, generator=g) * 2, 1)
+    y_mask = torch.rand(n, tp, generator=g) > 0.1
+    y_mask[5] = False                                      # no future: in no group
+    traj = y[:, None] + torch.randn(n, k, tp, 2, generator=g) * 2
+    prob = torch.softmax(torch.randn(n, k, generator=g), -1)
+    category = torch.randint(0, 4, (n,), generator=g)
+    object_type = torch.randint(0, 3, (n,), generator=g)
+    loss_mask = torch.rand(n, generator=g) > 0.3
+    data = {"agent": SimpleNamespace(y=y, y_mask=y_mask, category=category, object_type=object_type,
+                                     loss_mask=loss_mask)}
+    bd = GroupBreakdown(cls_threshold=2.0, cls_ignore=0.2)
+    bd.update(traj[:25], prob[:25], {"agent": SimpleNamespace(**{key: v[:25] for key, v in vars(data["agent"]).items()})})
+    bd.update(traj[25:], prob[25:], {"agent": SimpleNamespace(**{key: v[25:] for key, v in vars(data["agent"]).items()})})
+    got = bd.compute()
+
+    rows, pairs = [], {"stopped": 0, "moving": 0}
+    for i in range(n):
+        valid = y_mask[i].nonzero().view(-1)
+        if len(valid) == 0:
+            continue
+        last = int(valid.max())
+        fde = (traj[i, :, last] - y[i, last]).norm(dim=-1)
+        top = int(prob[i].argmax())
+        stopped = float(y[i, last].norm()) < 2.0
+        groups = {"all", "moving" if not stopped else "stopped", f"type:{OBJECT_TYPES[int(object_type[i])]}",
+                  {FOCAL_TRACK: "focal", SCORED_TRACK: "scored"}.get(int(category[i]), "other")}
+        rows.append((groups, float(fde.min()), float(fde[top]), float(top == int(fde.argmin()))))
+        if loss_mask[i] and fde.min() < 2.0:
+            pairs["stopped" if stopped else "moving"] += int((fde - fde.min() > 0.2).sum())
+    for name in ("all", "focal", "scored", "other", "moving", "stopped", "type:vehicle"):
+        sel = [r for r in rows if name in r[0]]
+        assert got[name]["agents"] == len(sel), name
+        assert abs(got[name]["minFDE_k6"] - np.mean([r[1] for r in sel])) < 1e-5, name
+        assert abs(got[name]["minFDE_k1"] - np.mean([r[2] for r in sel])) < 1e-5, name
+        assert abs(got[name]["top1"] - np.mean([r[3] for r in sel])) < 1e-6, name
+    total = pairs["stopped"] + pairs["moving"]
+    assert got["cls_pairs"]["pairs"] == total
+    assert abs(got["cls_pairs"]["stopped_share"] - pairs["stopped"] / total) < 1e-9

@@ -98,7 +98,7 @@ def test_loss_against_explicit_computation():
     loss_mask = torch.tensor([True, True, False, True, True])
     traj = y[:, None] + torch.randn(n, k, tp, 2, generator=g) * torch.tensor([0.3, 1.0, 3.0]).view(1, k, 1, 1)
     logits, init = torch.randn(n, k, generator=g), y + torch.randn(n, tp, 2, generator=g)
-    cfg = FFINetConfig(num_modes=k, num_future_steps=tp)
+    cfg = FFINetConfig(num_modes=k, num_future_steps=tp, cls_loss="max_margin")
     data = {"agent": SimpleNamespace(y=y, y_mask=y_mask, loss_mask=loss_mask)}
     got = FFINetLoss(cfg)(FFINetOutput(traj, logits, init), data)
 
@@ -126,6 +126,42 @@ def test_loss_against_explicit_computation():
     torch.testing.assert_close(got["end"], end / len(agents))
     torch.testing.assert_close(got["cls"], torch.stack(hinges).mean() if hinges else torch.tensor(0.0))
     assert got["num_agents"] == 3
+
+    # cross-entropy score loss: -log softmax(s_i)[k*], one term per loss agent
+    ce = FFINetLoss(dataclasses.replace(cfg, cls_loss="cross_entropy"))(FFINetOutput(traj, logits, init), data)
+    want = []
+    for i in agents:
+        last = int(y_mask[i].nonzero().max())
+        b = int((traj[i, :, last] - y[i, last]).norm(dim=-1).argmin())
+        want.append(-torch.log_softmax(logits[i], -1)[b])
+    torch.testing.assert_close(ce["cls"], torch.stack(want).mean())
+    soft = FFINetLoss(dataclasses.replace(cfg, cls_loss="soft_cross_entropy", cls_temperature=1.5))(
+        FFINetOutput(traj, logits, init), data)
+    want = []
+    for i in agents:
+        last = int(y_mask[i].nonzero().max())
+        t = torch.softmax(-(traj[i, :, last] - y[i, last]).norm(dim=-1) / 1.5, -1)
+        want.append(-(t * torch.log_softmax(logits[i], -1)).sum())
+    torch.testing.assert_close(soft["cls"], torch.stack(want).mean())
+    torch.testing.assert_close(ce["reg"], got["reg"])
+
+    # joint winner-takes-all: agents 0, 1 in scene 0 and agent 4 in scene 1 share one mode per scene
+    batch = torch.tensor([0, 0, 0, 1, 1])
+    data_b = {"agent": SimpleNamespace(y=y, y_mask=y_mask, loss_mask=loss_mask, batch=batch)}
+    jcfg = dataclasses.replace(cfg, joint_weight=0.7)
+    joint = FFINetLoss(jcfg)(FFINetOutput(traj, logits, init), data_b)
+    total = 0.0
+    for members in ([0, 1], [4]):
+        err = torch.zeros(k)
+        for i in members:
+            last = int(y_mask[i].nonzero().max())
+            err += (traj[i, :, last] - y[i, last]).norm(dim=-1)
+        w = int(err.argmin())
+        for i in members:
+            valid = y_mask[i].nonzero().view(-1)
+            total += sl1(traj[i, w, valid], y[i, valid])
+    torch.testing.assert_close(joint["joint"], total / steps)
+    torch.testing.assert_close(joint["total"], got["total"] + 0.7 * joint["joint"])
 
 
 @pytest.mark.parametrize("angle,shift", [(1.1, (300.0, -50.0)), (-2.5, (-2500.0, 1800.0))])
@@ -194,10 +230,18 @@ def test_each_ablation_switch_removes_exactly_its_module():
     for name, n in expected.items():
         got = FFINet(dataclasses.replace(CFG, **ABLATIONS[name])).num_parameters()
         assert got == n, name
-    # relative information: each of the 9 blocks loses its two edge MLP^2 and the edge slice of W
+    # relative information: each of the 9 blocks loses its two edge MLP^2 and the edge slice of W,
+    # and each of the 9 LaneGCN layers (1 encoder, 4 L2L, 4 global L2L) its lane-edge weights
     h = CFG.hidden
     per_block = _count(ff.feedback.pos_mlp) + _count(ff.feedback.angle_mlp) + h * h
-    assert FFINet(dataclasses.replace(CFG, use_relative=False)).num_parameters() == n_full - 9 * per_block
+    per_lane_layer = CFG.num_lane_relations * 4 * h
+    assert FFINet(dataclasses.replace(CFG, use_relative=False)).num_parameters() == (
+        n_full - 9 * per_block - 9 * per_lane_layer)
+    assert FFINet(dataclasses.replace(CFG, lane_relative=False)).num_parameters() == n_full - 9 * per_lane_layer
+    assert FFINet(dataclasses.replace(CFG, use_object_type=False)).num_parameters() == n_full - 10 * h
+    # the scales and residuals change the function, not the parameters
+    assert FFINet(dataclasses.replace(CFG, interaction_residual=False, position_scale=1.0, rel_pos_scale=1.0,
+                                      endpoint_scale=1.0)).num_parameters() == n_full
     assert not hasattr(FFINet(dataclasses.replace(CFG, use_global_fusion=False)), "global_fusion")
 
 

@@ -21,10 +21,12 @@ def reference(conv, x_src, x_dst, edge_index, rel_pos, rel_heading):
             parts = []
             if conv.relative:
                 angle = torch.stack([torch.cos(rel_heading[e:e + 1]), torch.sin(rel_heading[e:e + 1])], -1)
-                parts.append(torch.relu(conv.pos_mlp(rel_pos[e:e + 1]) + conv.angle_mlp(angle)))
+                dp = rel_pos[e:e + 1] / conv.pos_scale
+                parts.append(torch.relu(conv.pos_mlp(dp) + conv.angle_mlp(angle)))
             j = int(edge_index[0, e])
             total = total + conv.message_mlp(torch.cat(parts + [h, x_src[j:j + 1]], -1))
-        out.append(conv.update_mlp(h + total))
+        o = conv.update_mlp(h + total)
+        out.append(o + x_dst[i:i + 1] if conv.residual else o)
     return torch.cat(out)
 
 
@@ -49,6 +51,79 @@ def test_equals_dense_reference(seed, relative):
     assert out.shape == (9, 16)
     torch.testing.assert_close(out, reference(conv, x_src, x_dst, ei, rel_pos, rel_heading),
                                atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_residual_and_scaled_positions_equal_dense_reference(seed):
+    torch.manual_seed(seed)
+    x_src, x_dst, ei, rel_pos, rel_heading = random_bipartite(seed, f_dst=16)
+    conv = RelativeInteraction((5, 16), 16, residual=True, pos_scale=10.0).eval()
+    out = conv((x_src, x_dst), ei, rel_pos=rel_pos, rel_heading=rel_heading)
+    torch.testing.assert_close(out, reference(conv, x_src, x_dst, ei, rel_pos, rel_heading), atol=1e-5, rtol=1e-5)
+    # the scale is a change of input units: pos_scale s on metres == pos_scale 1 on metres / s
+    plain = RelativeInteraction((5, 16), 16, residual=True).eval()
+    plain.load_state_dict(conv.state_dict())
+    torch.testing.assert_close(plain((x_src, x_dst), ei, rel_pos=rel_pos / 10.0, rel_heading=rel_heading), out)
+    with pytest.raises(ValueError, match="residual"):
+        RelativeInteraction((5, 7), 16, residual=True)
+
+
+def test_residual_keeps_the_target_feature_among_many_neighbours():
+    """With 40 neighbours, swapping a target's own input barely moves the paper's block but
+    moves the residual block's output by as much as the input itself changed."""
+    torch.manual_seed(0)
+    n_src, h = 40, 32
+    x_src = torch.randn(n_src, h)
+    ei = torch.stack([torch.arange(n_src), torch.zeros(n_src, dtype=torch.long)])
+    rel_pos, rel_heading = torch.randn(n_src, 2) * 30, torch.rand(n_src) * 6 - 3
+    a, b = torch.randn(1, h), torch.randn(1, h)
+    change = {}
+    for residual in (False, True):
+        conv = RelativeInteraction(h, h, residual=residual).eval()
+        with torch.no_grad():
+            oa = conv((x_src, a), ei, rel_pos=rel_pos, rel_heading=rel_heading)
+            ob = conv((x_src, b), ei, rel_pos=rel_pos, rel_heading=rel_heading)
+        change[residual] = float((oa - ob).norm() / oa.norm())
+    assert change[False] < 0.2 < change[True], change
+
+
+def test_lane_gcn_with_edge_terms_equals_dense_reference():
+    """LaneGCNConv(edge_dim) against a loop: y_i = W0 x_i + sum_r sum_j (W_r x_j + U_r r_ij)."""
+    from ffinet_pyg.nn import LaneGCNConv
+
+    torch.manual_seed(0)
+    n, c, r, d, e = 11, 8, 3, 4, 30
+    x = torch.randn(n, c)
+    ei = torch.randint(0, n, (2, e))
+    rel = torch.randint(0, r, (e,))
+    attr = torch.randn(e, d)
+    conv = LaneGCNConv(c, r, edge_dim=d).eval()
+    got = conv(x, ei, rel, attr)
+    W = conv.relation_weight.view(r, c, c)
+    U = conv.edge_weight.view(r, d, c)
+    y = conv.center(x)
+    rows = []
+    for i in range(n):
+        yi = y[i].clone()
+        for k in (ei[1] == i).nonzero().view(-1).tolist():
+            yi = yi + x[ei[0, k]] @ W[rel[k]] + attr[k] @ U[rel[k]]
+        rows.append(yi)
+    y = torch.stack(rows)
+    want = torch.relu(x + conv.norm2(conv.out(torch.relu(conv.norm1(y)))))
+    torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-5)
+
+    # the sparse-adjacency path (one CSR product, what FFINet uses) is the same function, gradients included
+    from ffinet_pyg.nn.lane_gcn import relation_adjacency
+
+    xs = x.clone().requires_grad_(True)
+    xe = x.clone().requires_grad_(True)
+    sums = LaneGCNConv.sum_edge_terms(attr, ei, rel, n, r)
+    fast = conv(xs, ei, rel, edge_sum=sums, adj=relation_adjacency(ei, rel, n, r))
+    slow = conv(xe, ei, rel, attr)
+    torch.testing.assert_close(fast, slow, atol=1e-5, rtol=1e-5)
+    (fast * torch.arange(c)).sum().backward()
+    (slow * torch.arange(c)).sum().backward()
+    torch.testing.assert_close(xs.grad, xe.grad, atol=1e-5, rtol=1e-5)
 
 
 def test_isolated_node_gets_mlp1_of_mlp2():

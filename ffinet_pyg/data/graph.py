@@ -23,6 +23,7 @@ vectors so no edge crosses scenes); ``benchmarks/graph_build.py`` measures both.
 
 from __future__ import annotations
 
+import math
 from typing import Dict, List, Optional, Sequence
 
 import numpy as np
@@ -131,8 +132,9 @@ def add_radius_edges(data: HeteroData, cfg: FFINetConfig, method: str = "cluster
 
 # ----------------------------------------------------------- lane topology
 def lane_topology(successor: np.ndarray, left_neighbor: np.ndarray, right_neighbor: np.ndarray,
-                  lane_pos: Tensor, nodes_per_segment: int,
-                  dilations: Sequence[int]) -> Dict[str, Tensor]:
+                  lane_pos: Tensor, nodes_per_segment: int, dilations: Sequence[int],
+                  lane_heading: Optional[Tensor] = None, neighbor_filter: bool = False,
+                  max_dist: float = 6.0, max_angle: float = math.pi / 4) -> Dict[str, Tensor]:
     """LaneGCN's lane-node topology as ``edge_index`` and ``relation``.
 
     Lane node ``s * n + k`` is node ``k`` of segment ``s`` (``n`` nodes a
@@ -140,8 +142,15 @@ def lane_topology(successor: np.ndarray, left_neighbor: np.ndarray, right_neighb
     segment's last node to the first node of each successor segment.
     ``pre_d`` edges come from the node ``d`` steps back (paths of length
     ``d`` in the successor graph, as LaneGCN's matrix powers), ``suc_d`` from
-    ``d`` steps ahead; ``left``/``right`` from the closest node of the
-    neighbouring segment.
+    ``d`` steps ahead.
+
+    ``left``/``right`` edges: without ``neighbor_filter``, from the closest node
+    of the neighbouring segment. With it (LaneGCN's rule), every node of a
+    segment takes the closest node among the neighbour segment *and that
+    segment's predecessors and successors*, and keeps it only when it lies
+    within ``max_dist`` and its heading differs by less than ``max_angle``
+    (``lane_heading`` is then needed): av2's neighbour lists include oncoming
+    lanes, which this drops.
     """
     n = nodes_per_segment
     num_seg = len(left_neighbor)
@@ -164,18 +173,62 @@ def lane_topology(successor: np.ndarray, left_neighbor: np.ndarray, right_neighb
         uv = torch.as_tensor(np.stack([coo.row, coo.col]), dtype=torch.long)
         pre.append(uv)                          # u -> v: predecessor message
         suc.append(uv.flip(0))                  # v -> u: successor message
-    side = []
-    for nb in (left_neighbor, right_neighbor):
-        seg = np.flatnonzero(nb >= 0)
-        dst = torch.as_tensor(seg[:, None] * n + np.arange(n)[None], dtype=torch.long)   # [S', n]
-        cand = torch.as_tensor(nb[seg][:, None] * n + np.arange(n)[None], dtype=torch.long)
-        dist = _sq_dist(lane_pos[dst], lane_pos[cand])                                    # [S', n, n]
-        src = cand.gather(1, dist.argmin(-1)) if len(seg) else cand
-        side.append(torch.stack([src.reshape(-1), dst.reshape(-1)]))
+    if neighbor_filter:
+        if lane_heading is None:
+            raise ValueError("lane_topology(neighbor_filter=True) needs lane_heading")
+        side = [_filtered_side_edges(nb, successor, lane_pos, lane_heading, n, max_dist, max_angle)
+                for nb in (left_neighbor, right_neighbor)]
+    else:
+        side = [_nearest_side_edges(nb, lane_pos, n) for nb in (left_neighbor, right_neighbor)]
     parts = pre + suc + side
     edge_index = torch.cat(parts, 1)
     relation = torch.cat([torch.full((p.size(1),), i, dtype=torch.long) for i, p in enumerate(parts)])
     return dict(edge_index=edge_index, relation=relation)
+
+
+def _nearest_side_edges(nb: np.ndarray, lane_pos: Tensor, n: int) -> Tensor:
+    """Every node of a segment with a neighbour gets the closest node of that neighbour."""
+    seg = np.flatnonzero(nb >= 0)
+    dst = torch.as_tensor(seg[:, None] * n + np.arange(n)[None], dtype=torch.long)   # [S', n]
+    cand = torch.as_tensor(nb[seg][:, None] * n + np.arange(n)[None], dtype=torch.long)
+    dist = _sq_dist(lane_pos[dst], lane_pos[cand])                                    # [S', n, n]
+    src = cand.gather(1, dist.argmin(-1)) if len(seg) else cand
+    return torch.stack([src.reshape(-1), dst.reshape(-1)])
+
+
+def _filtered_side_edges(nb: np.ndarray, successor: np.ndarray, lane_pos: Tensor, lane_heading: Tensor,
+                         n: int, max_dist: float, max_angle: float) -> Tensor:
+    """LaneGCN's left / right rule, vectorized over segment pairs (see :func:`lane_topology`)."""
+    from torch_scatter import scatter_min
+
+    num_seg = len(nb)
+    seg = np.flatnonzero(nb >= 0)
+    if len(seg) == 0:
+        return torch.empty(2, 0, dtype=torch.long)
+    # candidate segments: the neighbour itself, its predecessors and its successors
+    has_nb = sp.csr_matrix((np.ones(len(seg), dtype=bool), (seg, nb[seg])), shape=(num_seg, num_seg))
+    link = sp.csr_matrix((np.ones(len(successor), dtype=bool), (successor[:, 0], successor[:, 1])),
+                         shape=(num_seg, num_seg))
+    near = (link + link.T + sp.identity(num_seg, dtype=bool, format="csr")).astype(bool)
+    pairs = (has_nb @ near).tocoo()                                     # (segment, candidate segment)
+    other = pairs.row != pairs.col
+    if not other.any():
+        return torch.empty(2, 0, dtype=torch.long)
+    order = np.lexsort((pairs.col[other], pairs.row[other]))
+    s_of, c_of = pairs.row[other][order], pairs.col[other][order]
+    arange = np.arange(n)[None]
+    dst = torch.as_tensor(s_of[:, None] * n + arange, dtype=torch.long)  # [P, n]
+    cand = torch.as_tensor(c_of[:, None] * n + arange, dtype=torch.long)  # [P, n]
+    group = torch.as_tensor(np.unique(s_of, return_inverse=True)[1], dtype=torch.long).view(-1)
+    dist = _sq_dist(lane_pos[dst], lane_pos[cand])                       # [P, n, n]
+    best_val, best_idx = dist.min(-1)                                    # per pair and target node
+    val, arg = scatter_min(best_val, group, dim=0)                       # [S', n]: winning pair per node
+    c_win = torch.as_tensor(c_of, dtype=torch.long)[arg]                 # winning candidate segment
+    src = c_win * n + best_idx.gather(0, arg)                            # its closest node
+    tgt = torch.as_tensor(np.unique(s_of), dtype=torch.long)[:, None] * n + torch.arange(n)[None]
+    dtheta = torch.remainder(lane_heading[src] - lane_heading[tgt] + math.pi, 2 * math.pi) - math.pi
+    keep = (val < max_dist ** 2) & (dtheta.abs() < max_angle)
+    return torch.stack([src[keep], tgt[keep]])
 
 
 # -------------------------------------------------------------- the graph
@@ -210,7 +263,9 @@ def build_scene_graph(dec: DecomposedScene, cfg: FFINetConfig, method: str = "cl
 
     topo = dec.lane_topology
     l2l = lane_topology(topo["successor"], topo["left_neighbor"], topo["right_neighbor"],
-                        lane.pos, cfg.lane_points - 1, cfg.lane_dilations)
+                        lane.pos, cfg.lane_points - 1, cfg.lane_dilations, lane_heading=lane.heading,
+                        neighbor_filter=cfg.lane_neighbor_filter, max_dist=cfg.lane_neighbor_max_dist,
+                        max_angle=cfg.lane_neighbor_max_angle)
     data[L2L].edge_index = l2l["edge_index"]
     data[L2L].relation = l2l["relation"]
     return add_radius_edges(data, cfg, method)

@@ -16,7 +16,7 @@ whole sequence, so batching never mixes agents).
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Optional, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -108,7 +108,8 @@ class LaneVectorEncoder(nn.Module):
     left and right mark types, and the derived turn direction (none / left / right).
     """
 
-    def __init__(self, hidden: int, num_relations: int, num_layers: int, norm: str = "layer") -> None:
+    def __init__(self, hidden: int, num_relations: int, num_layers: int, norm: str = "layer",
+                 edge_dim: int = 0) -> None:
         super().__init__()
         self.vector = nn.Sequential(nn.Linear(2, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, hidden, bias=False),
                                     make_norm(norm, hidden))
@@ -117,14 +118,15 @@ class LaneVectorEncoder(nn.Module):
         self.left_mark = nn.Embedding(len(LANE_MARK_TYPES), hidden)
         self.right_mark = nn.Embedding(len(LANE_MARK_TYPES), hidden)
         self.turn = nn.Embedding(3, hidden)
-        self.gcn = LaneGCN(hidden, num_relations, num_layers, norm)
+        self.gcn = LaneGCN(hidden, num_relations, num_layers, norm, edge_dim)
 
     def reset_parameters(self) -> None:
         for m in self.modules():
             if m is not self and hasattr(m, "reset_parameters"):
                 m.reset_parameters()
 
-    def forward(self, lane, edge_index: Tensor, relation: Tensor) -> Tensor:
+    def forward(self, lane, edge_index: Tensor, relation: Tensor, edge_sum: Optional[Tensor] = None,
+                adj: Optional[Tensor] = None) -> Tensor:
         x = (self.vector(lane.x) + self.lane_type(lane.lane_type) + self.intersection(lane.is_intersection.long())
              + self.left_mark(lane.left_mark) + self.right_mark(lane.right_mark) + self.turn(lane.turn))
-        return self.gcn(torch.relu(x), edge_index, relation)
+        return self.gcn(torch.relu(x), edge_index, relation, edge_sum=edge_sum, adj=adj)

@@ -37,14 +37,16 @@ class FutureFeedback(nn.Module):
     """Returns ``(f_i, initial trajectory [N, T_p, 2])``."""
 
     def __init__(self, hidden: int, num_future_steps: int, feedback: bool = True, future: bool = True,
-                 feedforward: bool = True, relative: bool = True, norm: str = "layer") -> None:
+                 feedforward: bool = True, relative: bool = True, norm: str = "layer", residual: bool = False,
+                 pos_scale: float = 1.0) -> None:
         super().__init__()
         self.num_future_steps = num_future_steps
         self.initial = nn.Sequential(MLP1(hidden, hidden, norm), nn.Linear(hidden, 2 * num_future_steps))
         self.future_encoder = TrajectoryEncoder(2, num_future_steps, hidden)
-        self.feedback = RelativeInteraction(hidden, hidden, relative, norm) if feedback else None
-        self.future = RelativeInteraction(hidden, hidden, relative, norm) if future else None
-        self.feedforward = RelativeInteraction(hidden, hidden, relative, norm) if feedforward else None
+        block = dict(relative=relative, norm=norm, residual=residual, pos_scale=pos_scale)
+        self.feedback = RelativeInteraction(hidden, hidden, **block) if feedback else None
+        self.future = RelativeInteraction(hidden, hidden, **block) if future else None
+        self.feedforward = RelativeInteraction(hidden, hidden, **block) if feedforward else None
 
     def initial_prediction(self, e_v: Tensor) -> Tensor:
         return self.initial(e_v).view(-1, self.num_future_steps, 2).cumsum(1)

@@ -17,7 +17,7 @@ observation lane features :math:`\mathbf{o}_\xi` and the cross-temporal agent fe
 
 from __future__ import annotations
 
-from typing import Tuple
+from typing import Optional, Tuple
 
 from torch import Tensor, nn
 
@@ -30,23 +30,28 @@ class ObservationInteraction(nn.Module):
     """A2L, L2L, L2A, A2A in that order; returns ``(agent features, lane features)``."""
 
     def __init__(self, hidden: int, num_relations: int, l2l_layers: int, relative: bool = True,
-                 norm: str = "layer") -> None:
+                 norm: str = "layer", residual: bool = False, pos_scale: float = 1.0,
+                 lane_edge_dim: int = 0) -> None:
         super().__init__()
-        self.a2l = RelativeInteraction(hidden, hidden, relative, norm)
-        self.l2l = LaneGCN(hidden, num_relations, l2l_layers, norm)
-        self.l2a = RelativeInteraction(hidden, hidden, relative, norm)
-        self.a2a = RelativeInteraction(hidden, hidden, relative, norm)
+        block = dict(relative=relative, norm=norm, residual=residual, pos_scale=pos_scale)
+        self.a2l = RelativeInteraction(hidden, hidden, **block)
+        self.l2l = LaneGCN(hidden, num_relations, l2l_layers, norm, lane_edge_dim)
+        self.l2a = RelativeInteraction(hidden, hidden, **block)
+        self.a2a = RelativeInteraction(hidden, hidden, **block)
 
     def reset_parameters(self) -> None:
         for m in (self.a2l, self.l2l, self.l2a, self.a2a):
             m.reset_parameters()
 
-    def forward(self, x_agent: Tensor, x_lane: Tensor, data) -> Tuple[Tensor, Tensor]:
+    def forward(self, x_agent: Tensor, x_lane: Tensor, data,
+                edge_sum: Optional[Tensor] = None, adj: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
+        """``edge_sum`` and ``adj``: the lane graph's relative-term sums and sparse adjacency, as
+        :class:`~ffinet_pyg.nn.LaneGCNConv` takes them (optional: the edges are used without)."""
         def edges(et):
             s = data[et]
             return dict(edge_index=s.edge_index, rel_pos=s.rel_pos, rel_heading=s.rel_heading)
         o_lane = self.a2l((x_agent, x_lane), **edges(A2L))
-        o_lane = self.l2l(o_lane, data[L2L].edge_index, data[L2L].relation)
+        o_lane = self.l2l(o_lane, data[L2L].edge_index, data[L2L].relation, edge_sum=edge_sum, adj=adj)
         o_agent = self.l2a((o_lane, x_agent), **edges(L2A))
         o_agent = self.a2a(o_agent, **edges(A2A))
         return o_agent, o_lane

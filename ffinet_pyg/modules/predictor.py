@@ -6,7 +6,10 @@ r"""Final predictor (paper Eq. 13).
 
 :math:`K` regression branches, one score per mode from the mode's endpoint and the agent
 feature. Trajectories are in the agent frame. As in LaneGCN's score head, the endpoints enter
-the score detached, so the classification loss does not move the trajectories.
+the score detached, so the classification loss does not move the trajectories. They are divided
+by ``endpoint_scale`` first (the paper: 1, raw metres, which reach hundreds of times the
+variance of the :math:`\mathbf{g}_i` half of the score input). With ``input_norm``, a Norm
+on :math:`\mathbf{g}_i` comes first (the residual interaction blocks let its scale grow with depth).
 
 Each branch's final Linear gives the trajectory's *step vectors* and the positions are their
 running sum (the decomposition's own position-vector form, Sec. III-B). A running sum is a fixed
@@ -24,23 +27,28 @@ from typing import Tuple
 import torch
 from torch import Tensor, nn
 
-from ..nn.mlp import MLP2, MLP3
+from ..nn.mlp import MLP2, MLP3, make_norm
 
 
 class MultiModalPredictor(nn.Module):
     """Returns ``(trajectories [N, K, T_p, 2], score logits [N, K])``."""
 
-    def __init__(self, hidden: int, num_modes: int, num_future_steps: int, norm: str = "layer") -> None:
+    def __init__(self, hidden: int, num_modes: int, num_future_steps: int, norm: str = "layer",
+                 endpoint_scale: float = 1.0, input_norm: bool = False) -> None:
         super().__init__()
+        self.input_norm = make_norm(norm, hidden) if input_norm else None
         self.num_modes = num_modes
+        self.endpoint_scale = float(endpoint_scale)
         self.num_future_steps = num_future_steps
         self.branches = nn.ModuleList([MLP3(hidden, hidden, 2 * num_future_steps, norm) for _ in range(num_modes)])
         self.endpoint = MLP2(2, hidden)                      # MLP^4
         self.score = MLP3(2 * hidden, hidden, 1, norm)
 
     def forward(self, g: Tensor) -> Tuple[Tensor, Tensor]:
+        if self.input_norm is not None:
+            g = self.input_norm(g)
         traj = torch.stack([b(g) for b in self.branches], 1).view(g.size(0), self.num_modes, self.num_future_steps, 2)
         traj = traj.cumsum(2)
-        end = self.endpoint(traj[:, :, -1].detach())         # [N, K, H]
+        end = self.endpoint(traj[:, :, -1].detach() / self.endpoint_scale)   # [N, K, H]
         score = self.score(torch.cat([end, g.unsqueeze(1).expand(-1, self.num_modes, -1)], -1)).squeeze(-1)
         return traj, score

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from typing import Optional
+
 import torch
 from torch import Tensor, nn
 from torch_geometric.nn import MessagePassing
 from torch_geometric.utils import scatter
 
+from ..geometry import relative_pose
 from .mlp import make_norm, reset_module
 
 
@@ -20,7 +23,15 @@ class LaneGCNConv(MessagePassing):
             + \operatorname{Norm}(\mathbf{W}_2\,\operatorname{ReLU}(\operatorname{Norm}(\mathbf{y}_i)))\big)
 
     with one weight :math:`\mathbf{W}_r` per relation (predecessor / successor at each
-    dilation, left, right). Messages are summed per (target, relation) with one scatter and
+    dilation, left, right). With ``edge_dim > 0`` each edge also carries relative terms
+    :math:`\mathbf{r}_{ij}` (for lanes: :math:`[\Delta\mathbf{p}_{ij}/s, \cos\theta_{ij},
+    \sin\theta_{ij}]`, the paper's Eq. 10 :math:`\phi(\mathbf{o}_\xi, \mathbf{o}_\zeta,
+    \Delta p_{\xi\zeta}, \theta_{\xi\zeta})`), and :math:`\mathbf{y}_i` gains
+    :math:`\sum_r \mathbf{U}_r \sum_{j \in \mathcal{N}_r(i)} \mathbf{r}_{ij}`: the message of
+    an edge is :math:`\mathbf{W}_r\mathbf{x}_j + \mathbf{U}_r\mathbf{r}_{ij}`, linear like
+    LaneGCN's, so the sums :math:`\sum_j \mathbf{r}_{ij}` are computed once (one scatter of a few
+    channels) and shared by every layer. It is how lane direction and
+    curvature reach the lane features (a lane node's own vector is :math:`(\ell, 0)` in its frame). Messages are summed per (target, relation) with one scatter and
     the :math:`R` relation weights applied in one matrix product: since each
     :math:`\mathbf{W}_r` is linear, :math:`\sum_j \mathbf{W}_r\mathbf{x}_j =
     \mathbf{W}_r\sum_j \mathbf{x}_j`.
@@ -29,14 +40,17 @@ class LaneGCNConv(MessagePassing):
         channels (int): feature size (input = output).
         num_relations (int): number of relation types :math:`R`.
         norm (str): ``"layer"``, ``"group"`` or ``"batch"``.
+        edge_dim (int): width of the relative edge terms (0: LaneGCN as published).
     """
 
-    def __init__(self, channels: int, num_relations: int, norm: str = "layer") -> None:
+    def __init__(self, channels: int, num_relations: int, norm: str = "layer", edge_dim: int = 0) -> None:
         super().__init__(aggr="sum")
         self.channels = channels
         self.num_relations = num_relations
         self.center = nn.Linear(channels, channels, bias=False)
         self.relation_weight = nn.Parameter(torch.empty(num_relations * channels, channels))
+        self.edge_dim = edge_dim
+        self.edge_weight = nn.Parameter(torch.empty(num_relations * edge_dim, channels)) if edge_dim else None
         self.norm1 = make_norm(norm, channels)
         self.out = nn.Linear(channels, channels, bias=False)
         self.norm2 = make_norm(norm, channels)
@@ -47,12 +61,38 @@ class LaneGCNConv(MessagePassing):
         reset_module(self)
         bound = 1.0 / self.channels ** 0.5          # as nn.Linear(channels, channels)
         nn.init.uniform_(self.relation_weight, -bound, bound)
+        if self.edge_weight is not None:
+            nn.init.uniform_(self.edge_weight, -1.0 / self.edge_dim ** 0.5, 1.0 / self.edge_dim ** 0.5)
 
-    def forward(self, x: Tensor, edge_index: Tensor, relation: Tensor) -> Tensor:
-        agg = self.propagate(edge_index, x=x, relation=relation, size=(x.size(0), x.size(0)))
-        y = self.center(x) + agg.view(x.size(0), -1) @ self.relation_weight
+    def forward(self, x: Tensor, edge_index: Tensor, relation: Tensor, edge_attr: Optional[Tensor] = None,
+                edge_sum: Optional[Tensor] = None, adj: Optional[Tensor] = None) -> Tensor:
+        """``edge_sum`` (:meth:`sum_edge_terms`) may replace ``edge_attr``: the relative terms only
+        enter linearly, so their per-(target, relation) sums can be computed once and shared by
+        every layer of a stack. ``adj`` (:func:`relation_adjacency`), when given, computes the same
+        per-(target, relation) sums as one sparse product instead of a gather and a scatter over the
+        edges: no ``[E, C]`` message tensor is made (lane graphs have tens of thousands of edges a scene)."""
+        n = x.size(0)
+        if adj is not None:
+            agg = torch.sparse.mm(adj, x)
+        else:
+            agg = self.propagate(edge_index, x=x, relation=relation, size=(n, n))
+        y = self.center(x) + agg.view(n, -1) @ self.relation_weight
+        if self.edge_weight is not None:
+            if edge_sum is None:
+                if edge_attr is None:
+                    raise ValueError("LaneGCNConv(edge_dim > 0) needs edge_attr or edge_sum")
+                edge_sum = self.sum_edge_terms(edge_attr, edge_index, relation, n, self.num_relations)
+            y = y + edge_sum.to(y.dtype) @ self.edge_weight
         y = self.norm2(self.out(torch.relu(self.norm1(y))))
         return torch.relu(x + y)
+
+    @staticmethod
+    def sum_edge_terms(edge_attr: Tensor, edge_index: Tensor, relation: Tensor, num_nodes: int,
+                       num_relations: int) -> Tensor:
+        r""":math:`\sum_{j \in \mathcal{N}_r(i)} \mathbf{r}_{ij}` for every node and relation, ``[N, R * D]``."""
+        slot = edge_index[1] * num_relations + relation
+        out = scatter(edge_attr, slot, dim=0, dim_size=num_nodes * num_relations, reduce="sum")
+        return out.view(num_nodes, -1)
 
     def message(self, x_j: Tensor) -> Tensor:
         return x_j
@@ -62,21 +102,50 @@ class LaneGCNConv(MessagePassing):
         return scatter(inputs, slot, dim=0, dim_size=dim_size * self.num_relations, reduce="sum")
 
     def __repr__(self) -> str:
-        return f"{self.__class__.__name__}({self.channels}, num_relations={self.num_relations})"
+        return (f"{self.__class__.__name__}({self.channels}, num_relations={self.num_relations}, "
+                f"edge_dim={self.edge_dim})")
 
 
 class LaneGCN(nn.Module):
     """A stack of :class:`LaneGCNConv` layers (LaneGCN's map network fusion)."""
 
-    def __init__(self, channels: int, num_relations: int, num_layers: int, norm: str = "layer") -> None:
+    def __init__(self, channels: int, num_relations: int, num_layers: int, norm: str = "layer",
+                 edge_dim: int = 0) -> None:
         super().__init__()
-        self.layers = nn.ModuleList([LaneGCNConv(channels, num_relations, norm) for _ in range(num_layers)])
+        self.layers = nn.ModuleList([LaneGCNConv(channels, num_relations, norm, edge_dim) for _ in range(num_layers)])
 
     def reset_parameters(self) -> None:
         for layer in self.layers:
             layer.reset_parameters()
 
-    def forward(self, x: Tensor, edge_index: Tensor, relation: Tensor) -> Tensor:
+    def forward(self, x: Tensor, edge_index: Tensor, relation: Tensor, edge_attr: Optional[Tensor] = None,
+                edge_sum: Optional[Tensor] = None, adj: Optional[Tensor] = None) -> Tensor:
+        if edge_attr is not None and edge_sum is None and self.layers and self.layers[0].edge_dim:
+            edge_sum = LaneGCNConv.sum_edge_terms(edge_attr, edge_index, relation, x.size(0),
+                                                  self.layers[0].num_relations)
         for layer in self.layers:
-            x = layer(x, edge_index, relation)
+            x = layer(x, edge_index, relation, edge_sum=edge_sum, adj=adj)
         return x
+
+
+def relation_adjacency(edge_index: Tensor, relation: Tensor, num_nodes: int, num_relations: int) -> Tensor:
+    r"""The lane topology as one sparse ``[N * R, N]`` CSR matrix :math:`\mathbf{S}` with
+    :math:`\mathbf{S}_{iR + r,\, j}` = the number of ``r``-edges :math:`j \to i`, so that
+    ``S @ x`` is :math:`\sum_{j \in \mathcal{N}_r(i)} \mathbf{x}_j` for every node and relation.
+    Built once per forward pass and shared by every :class:`LaneGCNConv` of the model."""
+    import warnings
+
+    rows = edge_index[1] * num_relations + relation
+    values = torch.ones(rows.numel(), device=edge_index.device)
+    with warnings.catch_warnings():       # torch calls sparse CSR "beta"; the product is long-standing
+        warnings.simplefilter("ignore", UserWarning)
+        coo = torch.sparse_coo_tensor(torch.stack([rows, edge_index[0]]), values,
+                                      (num_nodes * num_relations, num_nodes), check_invariants=False).coalesce()
+        return coo.to_sparse_csr()
+
+
+def lane_edge_attr(pos: Tensor, heading: Tensor, edge_index: Tensor, pos_scale: float = 1.0) -> Tensor:
+    r"""The relative terms :math:`[\Delta\mathbf{p}/s, \cos\theta, \sin\theta]` of lane edges,
+    ``[E, 4]``: the source's position in the target's frame and their heading difference."""
+    rel_pos, rel_heading = relative_pose(pos, heading, pos, heading, edge_index)
+    return torch.cat([rel_pos / pos_scale, torch.cos(rel_heading)[:, None], torch.sin(rel_heading)[:, None]], -1)

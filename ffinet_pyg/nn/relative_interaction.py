@@ -30,6 +30,10 @@ class RelativeInteraction(MessagePassing):
 
         \mathbf{o}_i &= \operatorname{MLP}^1\Big(\operatorname{MLP}^2(\mathbf{e}_i)
             + \sum_{j \in \mathcal{N}(i)} \mathbf{o}_{ij}\Big)
+            \;\big[+\,\mathbf{e}_i \text{ with } \texttt{residual}\big]
+
+    :math:`\Delta\mathbf{p}_{ij}` enters :math:`\operatorname{MLP}^2` divided by ``pos_scale``
+    (the paper: 1, raw metres).
 
     Aggregation is a scatter-sum. :math:`\operatorname{MLP}^2(\mathbf{e}_i)` is computed once
     per target node, and the first Linear of the message :math:`\operatorname{MLP}^1` is split
@@ -46,6 +50,12 @@ class RelativeInteraction(MessagePassing):
             \mathbf{e}_j])`.
         norm (str): the norm of the :math:`\operatorname{MLP}^1` blocks (``"layer"``,
             ``"group"`` or ``"batch"``).
+        residual (bool): add the target's input :math:`\mathbf{e}_i` to the output (needs
+            ``dst`` width = ``out_channels``). The paper has none; with tens of neighbours the
+            summed messages then outweigh :math:`\operatorname{MLP}^2(\mathbf{e}_i)` inside the update
+            and the output says little about the target itself.
+        pos_scale (float): length (in the units of ``rel_pos``) that :math:`\Delta\mathbf{p}`
+            is divided by before :math:`\operatorname{MLP}^2`, so that it arrives at unit scale.
         **kwargs: passed to :class:`torch_geometric.nn.conv.MessagePassing`.
 
     Shapes:
@@ -62,7 +72,7 @@ class RelativeInteraction(MessagePassing):
     """
 
     def __init__(self, in_channels: Union[int, Tuple[int, int]], out_channels: int, relative: bool = True,
-                 norm: str = "layer", **kwargs) -> None:
+                 norm: str = "layer", residual: bool = False, pos_scale: float = 1.0, **kwargs) -> None:
         kwargs.setdefault("aggr", "sum")
         super().__init__(**kwargs)
         if isinstance(in_channels, int):
@@ -71,7 +81,12 @@ class RelativeInteraction(MessagePassing):
         self.out_channels = out_channels
         self.relative = relative
         self.norm = norm
+        self.residual = residual
+        self.pos_scale = float(pos_scale)
         src_channels, dst_channels = in_channels
+        if residual and dst_channels != out_channels:
+            raise ValueError(f"residual needs the target width ({dst_channels}) to equal out_channels "
+                             f"({out_channels})")
         if relative:
             self.pos_mlp = MLP2(2, out_channels)        # MLP^2(Δp)
             self.angle_mlp = MLP2(2, out_channels)      # MLP^2(cos Δθ, sin Δθ)
@@ -101,6 +116,8 @@ class RelativeInteraction(MessagePassing):
                 rel_pos, rel_heading = relative_pose(pos_pair[0], head_pair[0], pos_pair[1], head_pair[1],
                                                      edge_index)
             angle = torch.stack([torch.cos(rel_heading), torch.sin(rel_heading)], -1)
+            if self.pos_scale != 1.0:
+                rel_pos = rel_pos / self.pos_scale
             edge_attr = torch.relu(self.pos_mlp(rel_pos) + self.angle_mlp(angle))
 
         h_dst = self.dst_mlp(x_dst)                                 # MLP^2(e_i), once per node
@@ -113,7 +130,8 @@ class RelativeInteraction(MessagePassing):
         pre_edge = edge_attr @ w_edge.t() if edge_attr is not None else None
         aggr = self.propagate(edge_index, pre_src=(pre_src, None), pre_dst=(None, pre_dst),
                               pre_edge=pre_edge, size=(x_src.size(0), x_dst.size(0)))
-        return self.update_mlp(h_dst + aggr)
+        out = self.update_mlp(h_dst + aggr)
+        return out + x_dst if self.residual else out
 
     def message(self, pre_src_j: Tensor, pre_dst_i: Tensor, pre_edge: Optional[Tensor]) -> Tensor:
         h = pre_src_j + pre_dst_i
@@ -123,4 +141,5 @@ class RelativeInteraction(MessagePassing):
 
     def __repr__(self) -> str:
         return (f"{self.__class__.__name__}({self.in_channels}, {self.out_channels}, "
-                f"relative={self.relative}, norm={self.norm!r})")
+                f"relative={self.relative}, norm={self.norm!r}, residual={self.residual}, "
+                f"pos_scale={self.pos_scale:g})")

@@ -1,0 +1,40 @@
+"""The typed config: the paper-faithful reading, CLI overrides and validation."""
+
+import argparse
+import dataclasses
+
+import pytest
+
+from ffinet_pyg.cli import add_config_args, config_from_args, given_config_fields
+from ffinet_pyg.config import PAPER_FAITHFUL, FFINetConfig
+
+
+def parse(*argv):
+    parser = argparse.ArgumentParser()
+    add_config_args(parser)
+    return parser.parse_args(list(argv))
+
+
+def test_paper_faithful_is_one_flag_away():
+    args = parse("--paper-faithful", "--hidden", "32")
+    cfg = config_from_args(args)
+    for key, value in PAPER_FAITHFUL.items():
+        assert getattr(cfg, key) == value, key
+    assert cfg.hidden == 32
+    assert given_config_fields(args) >= set(PAPER_FAITHFUL) | {"hidden"}
+    default = FFINetConfig()
+    assert FFINetConfig.paper_faithful(hidden=16) == dataclasses.replace(default, hidden=16, **PAPER_FAITHFUL)
+    # a later flag still overrides the paper's value
+    assert config_from_args(parse("--paper-faithful", "--interaction-residual", "true")).interaction_residual
+
+
+@pytest.mark.parametrize("field,value", [("cls_loss", "hinge"), ("position_scale", 0.0), ("rel_pos_scale", -1.0),
+                                         ("endpoint_scale", float("nan")), ("joint_weight", -0.5)])
+def test_bad_values_are_refused(field, value):
+    with pytest.raises(ValueError, match=field):
+        FFINetConfig(**{field: value})
+
+
+def test_scene_key_follows_the_lane_neighbour_filter():
+    assert FFINetConfig().scene_key() != FFINetConfig(lane_neighbor_filter=False).scene_key()
+    assert FFINetConfig().scene_key() == FFINetConfig(interaction_residual=False).scene_key()
