@@ -72,7 +72,7 @@ def load_checkpoint(path: PathLike, map_location: Union[str, torch.device] = "cp
     if state.get("version") != VERSION:
         raise CheckpointError(f"{path}: checkpoint format version {state.get('version')}, expected {VERSION}")
     try:
-        state["config"] = FFINetConfig.from_dict(state["config"])
+        state["config"] = FFINetConfig.from_dict(state["config"], legacy=True)
     except (TypeError, ValueError) as exc:
         raise CheckpointError(f"{path}: its config is not valid here ({exc})") from None
     return state

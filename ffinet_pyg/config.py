@@ -176,11 +176,16 @@ class FFINetConfig:
         return cls(**{**PAPER_FAITHFUL, **overrides})
 
     @classmethod
-    def from_dict(cls, d: Dict[str, Any]) -> "FFINetConfig":
+    def from_dict(cls, d: Dict[str, Any], legacy: bool = False) -> "FFINetConfig":
+        """A config from its dict. ``legacy=True`` (checkpoints): a field the dict lacks
+        because it was written before that field existed takes the value that reproduces the
+        model it was saved with (:data:`LEGACY_VALUES`), not today's default."""
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
             raise ValueError(f"unknown config keys {unknown}")
+        if legacy:
+            d = {**{k: v for k, v in LEGACY_VALUES.items() if k not in d}, **d}
         return cls(**d)
 
     @classmethod
@@ -219,3 +224,6 @@ PAPER_FAITHFUL: Dict[str, Any] = dict(
     predictor_input_norm=False,
     lane_relative=False, use_object_type=False, cls_loss="max_margin", joint_weight=0.0,
 )
+
+#: What a checkpoint written before these fields existed was trained with.
+LEGACY_VALUES: Dict[str, Any] = dict(PAPER_FAITHFUL, lane_neighbor_filter=False)

@@ -38,3 +38,14 @@ def test_bad_values_are_refused(field, value):
 def test_scene_key_follows_the_lane_neighbour_filter():
     assert FFINetConfig().scene_key() != FFINetConfig(lane_neighbor_filter=False).scene_key()
     assert FFINetConfig().scene_key() == FFINetConfig(interaction_residual=False).scene_key()
+
+
+def test_a_checkpoint_config_from_before_a_field_existed_keeps_its_model():
+    from ffinet_pyg import FFINet
+
+    old = {k: v for k, v in FFINetConfig.paper_faithful(hidden=16).to_dict().items()
+           if k not in PAPER_FAITHFUL and not k.startswith("lane_neighbor") and k != "cls_temperature"}
+    cfg = FFINetConfig.from_dict(old, legacy=True)
+    assert cfg.lane_neighbor_filter is False and cfg.interaction_residual is False
+    assert FFINet(cfg).num_parameters() == FFINet(FFINetConfig.paper_faithful(hidden=16)).num_parameters()
+    assert FFINetConfig.from_dict(old).interaction_residual is True       # a config file: today's defaults
