@@ -40,6 +40,14 @@ from .config import FFINetConfig
 from .model import FFINetOutput
 
 
+def max_margin_pairs(end_dist: Tensor, threshold: float, ignore: float) -> Tensor:
+    """``[M, K]``: the (agent, mode) pairs of LaneGCN's max-margin loss. An agent counts when its
+    best mode ends within ``threshold`` of the truth, and a mode when it ends more than ``ignore``
+    farther than the best one."""
+    best = end_dist.min(1, keepdim=True).values
+    return (best < threshold) & (end_dist - best > ignore)
+
+
 class FFINetLoss(nn.Module):
     """``loss(out, batch)`` -> ``{"total", "reg", "end", "cls", "init", "joint", "num_agents"}``.
 
@@ -87,8 +95,7 @@ class FFINetLoss(nn.Module):
             num_cls = torch.tensor(float(y.size(0)), device=y.device)
         else:
             margin = logits[rows, best].unsqueeze(1) - logits            # s_k* - s_k
-            pairs = (end_dist.min(1).values < cfg.cls_threshold).unsqueeze(1) & (
-                end_dist - end_dist.min(1, keepdim=True).values > cfg.cls_ignore)
+            pairs = max_margin_pairs(end_dist, cfg.cls_threshold, cfg.cls_ignore)
             hinge = torch.relu(cfg.cls_margin - margin[pairs])
             sums["cls"] = hinge.sum()
             num_cls = (hinge > 0).sum().to(y.dtype)

@@ -104,13 +104,14 @@ def main(argv: Optional[List[str]] = None) -> int:
         return code
     metrics = json.loads(metrics_file.read_text())
     base = metrics["baseline"]
-    ratio = metrics["minFDE_k6"] / base["minFDE_k6"] if base["minFDE_k6"] else float("nan")
     ratios = {k: metrics[k] / base[k] if base.get(k) else float("nan") for k in RATIO_KEYS}
+    ratio = ratios["minFDE_k6"]
+    ratio_line = "FFINet / constant velocity: " + ", ".join(f"{k} {v:.2f}x" for k, v in ratios.items())
     from .evaluate import format_tables
     from .metrics import format_breakdown
 
     tables = format_tables({"FFINet": metrics, "constant velocity": base})
-    tables += "\n\nFFINet / constant velocity: " + ", ".join(f"{k} {v:.2f}x" for k, v in ratios.items())
+    tables += "\n\n" + ratio_line
     if "breakdown" in metrics:
         tables += "\n\n" + format_breakdown(metrics["breakdown"])
     atomic_write_text(tables + "\n", out / "metrics.txt")
@@ -123,7 +124,7 @@ def main(argv: Optional[List[str]] = None) -> int:
                "metrics": {k: v for k, v in metrics.items() if not isinstance(v, dict)},
                "baseline": base, "checkpoint": str(run / "best.pt")}
     atomic_write_text(json.dumps(summary, indent=2, default=float) + "\n", out / "summary.json")
-    print("\nFFINet / constant velocity: " + ", ".join(f"{k} {v:.2f}x" for k, v in ratios.items()))
+    print("\n" + ratio_line)
     print(f"\nFFINet minFDE (K=6) is {ratio:.2f} x the constant-velocity baseline's; actorCR "
           f"{metrics['actorCR']:.3f} vs {base['actorCR']:.3f}")
     print(f"results in {out}/: metrics.txt (tables), metrics.json, summary.json, figures/, run/ (checkpoints, "

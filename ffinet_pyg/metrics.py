@@ -41,13 +41,18 @@ MISS_THRESHOLD = 2.0
 COLLISION_THRESHOLD = 1.0
 
 
+def last_valid_step(y_mask: Tensor) -> Tensor:
+    """Index ``[N]`` of each agent's last valid future step (0 where none is)."""
+    steps = torch.arange(y_mask.size(1), device=y_mask.device)
+    return torch.where(y_mask, steps, -1).max(1).values.clamp(min=0)
+
+
 def displacement_errors(traj: Tensor, y: Tensor, y_mask: Tensor):
     """Per agent and mode ADE and FDE ``[N, K]`` over the valid steps."""
     err = (traj - y[:, None]).norm(dim=-1)                         # [N, K, T]
     m = y_mask[:, None].to(err.dtype)
     ade = (err * m).sum(-1) / m.sum(-1).clamp(min=1)
-    steps = torch.arange(y_mask.size(1), device=y.device)
-    last = torch.where(y_mask, steps, -1).max(1).values.clamp(min=0)
+    last = last_valid_step(y_mask)
     fde = err.gather(2, last.view(-1, 1, 1).expand(-1, err.size(1), 1)).squeeze(-1)
     return ade, fde
 
@@ -181,8 +186,7 @@ class GroupBreakdown:
 
         agent = data["agent"]
         has = agent.y_mask.any(1)
-        steps = torch.arange(agent.y_mask.size(1), device=agent.y.device)
-        last = torch.where(agent.y_mask, steps, -1).max(1).values.clamp(min=0)
+        last = last_valid_step(agent.y_mask)
         travelled = agent.y[torch.arange(agent.y.size(0), device=agent.y.device), last].norm(dim=-1)
         stopped = travelled < STOPPED_DISTANCE
         out = {"all": has, "focal": has & (agent.category == FOCAL_TRACK),
@@ -216,9 +220,9 @@ class GroupBreakdown:
                 acc[k] += float(per[k][sel].sum())
             self.counts[name] = self.counts.get(name, 0) + n
         # the pairs of the max-margin loss (losses.FFINetLoss, cls_loss="max_margin")
-        loss = agent.loss_mask[has]
-        best = fde.min(1, keepdim=True).values
-        pairs = ((best < self.cls_threshold) & (fde - best > self.cls_ignore)).sum(1) * loss
+        from .losses import max_margin_pairs
+
+        pairs = max_margin_pairs(fde, self.cls_threshold, self.cls_ignore).sum(1) * agent.loss_mask[has]
         stopped = groups["stopped"][has]
         self.pairs["stopped"] += int(pairs[stopped].sum())
         self.pairs["moving"] += int(pairs[~stopped].sum())

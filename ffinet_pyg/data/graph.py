@@ -219,13 +219,14 @@ def _filtered_side_edges(nb: np.ndarray, successor: np.ndarray, lane_pos: Tensor
     arange = np.arange(n)[None]
     dst = torch.as_tensor(s_of[:, None] * n + arange, dtype=torch.long)  # [P, n]
     cand = torch.as_tensor(c_of[:, None] * n + arange, dtype=torch.long)  # [P, n]
-    group = torch.as_tensor(np.unique(s_of, return_inverse=True)[1], dtype=torch.long).view(-1)
+    segs, group = np.unique(s_of, return_inverse=True)                  # target segments, pair -> segment
+    group = torch.as_tensor(group, dtype=torch.long).view(-1)
     dist = _sq_dist(lane_pos[dst], lane_pos[cand])                       # [P, n, n]
     best_val, best_idx = dist.min(-1)                                    # per pair and target node
     val, arg = scatter_min(best_val, group, dim=0)                       # [S', n]: winning pair per node
     c_win = torch.as_tensor(c_of, dtype=torch.long)[arg]                 # winning candidate segment
     src = c_win * n + best_idx.gather(0, arg)                            # its closest node
-    tgt = torch.as_tensor(np.unique(s_of), dtype=torch.long)[:, None] * n + torch.arange(n)[None]
+    tgt = torch.as_tensor(segs, dtype=torch.long)[:, None] * n + torch.arange(n)[None]
     dtheta = torch.remainder(lane_heading[src] - lane_heading[tgt] + math.pi, 2 * math.pi) - math.pi
     keep = (val < max_dist ** 2) & (dtheta.abs() < max_angle)
     return torch.stack([src[keep], tgt[keep]])
