@@ -7,6 +7,7 @@ import datetime
 import json
 import os
 import platform
+import importlib.util
 import statistics
 import sys
 import time
@@ -14,7 +15,9 @@ from pathlib import Path
 from typing import Callable, Dict, List, Sequence
 
 REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
+# this checkout's package, unless one is importable already (installed, or another checkout on
+# PYTHONPATH: how train_throughput.py measures an older commit side by side)
+if importlib.util.find_spec("ffinet_pyg") is None and str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 

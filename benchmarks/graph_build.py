@@ -9,8 +9,8 @@ Measures, on the real Argoverse 2 sample and on synthetic Argoverse 2-size scene
    distances (``cdist``) vs a naive Python loop;
 2. the whole scene graph (edges, lane topology, tensors) of one scene;
 3. the same edges for a batch of 64 scenes in one call (per-batch build);
-4. what building radius edges at preprocessing costs at load time (cache size,
-   load time) against building them per batch;
+4. the scene cache: bytes of the compact record a cache file keeps against the whole
+   graph, and the time to read a record and rebuild its graph (what every load costs);
 5. preprocessing throughput per core: the fast reader path against av2's object
    loaders, and a multi-worker run of ``process_split``.
 
@@ -32,11 +32,11 @@ import torch  # noqa: E402
 from torch_geometric.loader import DataLoader  # noqa: E402
 
 from ffinet_pyg.config import FFINetConfig  # noqa: E402
-from ffinet_pyg.data import (A2A, A2L, L2A, add_radius_edges, decompose, find_scenario_files,  # noqa: E402
+from ffinet_pyg.data import (add_radius_edges, decompose, find_scenario_files,  # noqa: E402
                              nearest_source, process_scene, process_split, radius_edges, read_map,
                              read_scenario)
-from ffinet_pyg.data.dataset import graph_from_dict, graph_to_dict  # noqa: E402
-from ffinet_pyg.data.graph import build_scene_graph  # noqa: E402
+from ffinet_pyg.data.dataset import FORMAT_VERSION, process_record  # noqa: E402
+from ffinet_pyg.data.graph import build_scene_graph, graph_from_record  # noqa: E402
 from ffinet_pyg.data.synthetic import write_synthetic_scenario  # noqa: E402
 
 CFG = FFINetConfig()
@@ -141,35 +141,35 @@ def main() -> None:
     print_table(f"3. batch of {args.batch} synthetic scenes ({batch['agent'].num_nodes} agents, "
                 f"{batch['lane'].num_nodes} lane nodes), torch_cluster with batch vectors", ["edges", "ms"], rows)
 
-    # 4. preprocessing-time edges vs per-batch edges
-    def size_and_load(drop):
-        d = graph_to_dict(synth)
-        if drop:
-            for et in (A2L, L2A, A2A, ("lane", "nearest", "agent"), ("agent", "nearest", "lane")):
-                d["edges"].pop("__".join(et))
+    # 4. what the cache stores: compact records, the graph rebuilt on loading
+    def whole_graph_bytes(data):   # the graph with every node and edge tensor, as cache format 1 stored it
+        stores = {str(st._key): {k: v for k, v in st.items() if isinstance(v, torch.Tensor)}
+                  for st in data.node_stores + data.edge_stores}
         buf = io.BytesIO()
-        torch.save(d, buf)
+        torch.save(stores, buf)
+        return len(buf.getvalue())
+    result["cache"] = {}
+    rows = []
+    for name, folder, data in (("real sample", sample, real), ("synthetic AV2-size", synth_dir, synth)):
+        buf = io.BytesIO()
+        torch.save({"version": FORMAT_VERSION, "record": process_record(folder, CFG)}, buf)
         raw = buf.getvalue()
-        t = timeit(lambda: graph_from_dict(torch.load(io.BytesIO(raw), weights_only=True)), repeat=repeat)
-        return len(raw), t
-    size_with, load_with = size_and_load(False)
-    size_without, load_without = size_and_load(True)
-    per_batch_scene = whole["median_ms"] / args.batch
-    result["edges_where"] = {"cache_bytes_with_edges": size_with, "cache_bytes_without_edges": size_without,
-                             "load_ms_with_edges": load_with["median_ms"],
-                             "load_ms_without_edges": load_without["median_ms"],
-                             "per_batch_build_ms_per_scene": per_batch_scene}
-    print_table("4. radius edges at preprocessing (stored) vs per batch (synthetic AV2-size scene)",
-                ["", "cache KiB", "load ms", "edge build ms per scene per epoch"],
-                [["stored in the cache", size_with / 1024, load_with["median_ms"], 0.0],
-                 ["built per batch", size_without / 1024, load_without["median_ms"], per_batch_scene]])
+        t_read = timeit(lambda: torch.load(io.BytesIO(raw), weights_only=True), repeat=repeat)
+        rec = torch.load(io.BytesIO(raw), weights_only=True)["record"]
+        t_build = timeit(lambda: graph_from_record(rec), repeat=repeat)
+        full = whole_graph_bytes(data)
+        result["cache"][name] = {"record_bytes": len(raw), "whole_graph_bytes": full, "read_ms": t_read["median_ms"],
+                                 "rebuild_ms": t_build["median_ms"]}
+        rows.append([name, len(raw) / 1024, full / 1024, t_read["median_ms"], t_build["median_ms"]])
+    print_table("4. scene cache: compact record (stored) vs the whole graph (rebuilt on loading)",
+                ["scene", "record KiB", "whole graph KiB", "read ms", "rebuild ms"], rows)
 
     # 5. preprocessing throughput
     parquet, map_json = find_scenario_files(sample)
     out_file = tmp / "one.pt"
 
     def fast():
-        torch.save(graph_to_dict(process_scene(sample, CFG)), out_file)
+        torch.save({"version": FORMAT_VERSION, "record": process_record(sample, CFG)}, out_file)
 
     def av2_loader():
         from av2.datasets.motion_forecasting.scenario_serialization import load_argoverse_scenario_parquet
@@ -198,7 +198,7 @@ def main() -> None:
                           "scenes_per_s": args.scenes / wall, "failed": len(summary.failed)},
     }
     print_table("5. preprocessing the real sample, one core", ["path", "ms / scene", "scenes / s"],
-                [["fast: read + decompose + graph + save", t_fast["median_ms"], 1e3 / t_fast["median_ms"]],
+                [["fast: read + decompose + save the record", t_fast["median_ms"], 1e3 / t_fast["median_ms"]],
                  ["fast reader only (parquet + map)", t_read["median_ms"], 1e3 / t_read["median_ms"]],
                  ["av2 object loaders only (reference)", t_av2["median_ms"], 1e3 / t_av2["median_ms"]]])
     print(f"  whole fast pipeline is {t_av2['median_ms'] / t_fast['median_ms']:.1f}x faster than av2's loaders "

@@ -1,11 +1,25 @@
-"""Training throughput on CPU: scenes/s, peak memory, and where a step's time goes.
+"""Training throughput and forward latency on the default (SUMO) scenes, where a step's time goes,
+and what the scene cache costs on disk.
 
     python benchmarks/train_throughput.py --out benchmarks/results/train_throughput.json
+        [--data data/sumo] [--split val] [--scenes 128] [--configs cpu paper] [--amp off bf16]
+        [--workers 0 1] [--steps 8]
 
-Argoverse 2-size synthetic scenes (60 agents, 2,016 lane nodes) from the scene cache, the
-paper's full model, Adam, batch 8 and 32. Each batch size runs in a fresh process so that its
-peak resident memory is its own. A step is split into data loading (waiting for the next batch
-from a DataLoader with worker processes), forward (model + loss) and backward (+ optimizer step).
+For each config (``cpu``: the main job's preset, hidden 32 and 5-point lanes; ``paper``: the
+paper's model, FFINetConfig() as it is, at the same batch of 16 scenes so that it fits 24 GiB),
+``--amp`` mode and number of DataLoader workers, a fresh process (so that its peak resident memory
+is its own) trains on the first ``--scenes`` scenes of the split and reports:
+
+* scenes/s over the timed steps (Adam, the full loss), and the split of a step into *data*
+  (waiting for the next batch: reading the cache, rebuilding the graph, batching), *forward*
+  (model + loss) and *backward* (+ optimizer step);
+* ``load ms/scene``: reading one cached scene and rebuilding its graph, in the main process;
+* forward latency at batch 1 (eval, no grad), median over 10 scenes;
+* peak RSS, and the cache's bytes per scene.
+
+It only uses the package's public interfaces, so the same file measures another checkout:
+``PYTHONPATH=/path/to/old/checkout python benchmarks/train_throughput.py ...`` (how the README's
+before / after figures were taken, side by side on one quiet machine).
 """
 
 from __future__ import annotations
@@ -14,6 +28,7 @@ import argparse
 import json
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -24,79 +39,144 @@ from common import machine, print_table, write_json
 
 import torch  # noqa: E402
 
+import ffinet_pyg  # noqa: E402
 from ffinet_pyg import FFINet, FFINetConfig, FFINetLoss  # noqa: E402
-from ffinet_pyg.data import AV2Dataset  # noqa: E402
-from ffinet_pyg.data.synthetic import write_synthetic_scenario  # noqa: E402
+from ffinet_pyg.data import AV2Dataset, load_scene  # noqa: E402
 from ffinet_pyg.runtime import Distributed, make_loader  # noqa: E402
 
+CONFIGS = {
+    "cpu": dict(hidden=32, lane_points=5, batch_size=16),      # the main job's preset (ffinet_pyg.main)
+    "paper": dict(batch_size=16),                              # FFINetConfig() itself, batch 16
+}
 
-def one_config(root: Path, batch: int, steps: int, workers: int) -> dict:
-    cfg = FFINetConfig(batch_size=batch)
-    ds = AV2Dataset(root, "train", cfg, progress=False)
-    loader = make_loader(ds, batch, True, 0, Distributed(), workers)
+
+def prepare_root(data: Path, split: str, scenes: int) -> Path:
+    """A root whose ``split`` links the first ``scenes`` scenario folders of ``data/split``."""
+    src = sorted(p for p in (data / split).iterdir() if p.is_dir())[:scenes]
+    if not src:
+        raise SystemExit(f"no scenario folders in {data / split} (generate the default data: python -m ffinet_pyg.main)")
+    root = Path(tempfile.mkdtemp(prefix="ffinet-throughput-"))
+    (root / split).mkdir()
+    for p in src:
+        (root / split / p.name).symlink_to(p.resolve())
+    return root
+
+
+def one_run(root: Path, cache: Path, split: str, name: str, amp: str, workers: int, steps: int) -> dict:
+    import contextlib
+
     torch.manual_seed(0)
+    cfg = FFINetConfig(**CONFIGS[name])
+    ds = AV2Dataset(root, split, cfg, cache_root=cache, progress=False)
+    files = sorted(Path(ds.cache_dir).glob("*.pt"))
+    cache_bytes = sum(f.stat().st_size for f in files) / max(1, len(files))
+    load_ms = []
+    for f in files[:32]:
+        t = time.perf_counter()
+        load_scene(f)
+        load_ms.append(1e3 * (time.perf_counter() - t))
+
+    if amp != "off":
+        from ffinet_pyg.runtime import Precision
+        precision = Precision(amp, torch.device("cpu"))
+        autocast = precision.autocast
+    else:
+        autocast = contextlib.nullcontext
     model = FFINet(cfg)
     loss_fn = FFINetLoss(cfg)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    loader = make_loader(ds, cfg.batch_size, True, 0, Distributed(), workers)
     times = {"data": 0.0, "forward": 0.0, "backward": 0.0}
-    it = iter(loader)
-    done = 0
-    for step in range(steps + 1):                      # step 0 warms up and is not counted
+    done, it = 0, iter(loader)
+    for step in range(steps + 2):                     # two warm-up steps are not counted
         t0 = time.perf_counter()
         try:
-            data = next(it)
+            batch = next(it)
         except StopIteration:
             it = iter(loader)
-            data = next(it)
+            batch = next(it)
         t1 = time.perf_counter()
-        loss = loss_fn(model(data), data)["total"]
+        with autocast():
+            out = model(batch)
+        if amp != "off":
+            out = out.float()
+        loss = loss_fn(out, batch)["total"]
         t2 = time.perf_counter()
         opt.zero_grad()
         loss.backward()
         opt.step()
         t3 = time.perf_counter()
-        if step:
+        if step >= 2:
             times["data"] += t1 - t0
             times["forward"] += t2 - t1
             times["backward"] += t3 - t2
-            done += data.num_graphs
+            done += batch.num_graphs
     total = sum(times.values())
-    return {"batch_size": batch, "steps": steps, "scenes_per_s": done / total, "step_s": total / steps,
+
+    model.eval()
+    latency = []
+    with torch.no_grad():
+        from torch_geometric.data import Batch
+        for i in range(11):
+            one = Batch.from_data_list([ds[i % len(ds)]])
+            t = time.perf_counter()
+            with autocast():
+                model(one)
+            if i:                                      # the first call warms up
+                latency.append(1e3 * (time.perf_counter() - t))
+    return {"config": name, "amp": amp, "loader_workers": workers, "batch_size": cfg.batch_size,
+            "timed_steps": steps, "scenes_per_s": done / total, "step_s": total / steps,
             "share": {k: v / total for k, v in times.items()},
+            "load_ms_per_scene": statistics.median(load_ms),
+            "latency_ms_batch1": statistics.median(latency),
             "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-            "loader_workers": workers, "torch_threads": torch.get_num_threads()}
+            "cache_bytes_per_scene": cache_bytes, "scenes": len(ds), "parameters": model.num_parameters(),
+            "torch_threads": torch.get_num_threads(), "package": str(Path(ffinet_pyg.__file__).parent)}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default="benchmarks/results/train_throughput.json")
-    parser.add_argument("--batch", type=int, nargs="+", default=[8, 32])
-    parser.add_argument("--steps", type=int, default=3)
-    parser.add_argument("--workers", type=int, default=1, help="DataLoader worker processes")
-    parser.add_argument("--root", default=None, help="(internal) prepared data root")
-    parser.add_argument("--single", type=int, default=None, help="(internal) run one batch size, print JSON")
+    parser.add_argument("--data", default="data/sumo", help="a generated data root (the main job's default)")
+    parser.add_argument("--split", default="val")
+    parser.add_argument("--scenes", type=int, default=128)
+    parser.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
+    parser.add_argument("--amp", nargs="+", default=["off"], choices=["off", "bf16"])
+    parser.add_argument("--workers", type=int, nargs="+", default=[0, 1], help="DataLoader worker processes")
+    parser.add_argument("--steps", type=int, default=8, help="timed training steps per run")
+    parser.add_argument("--label", default="", help="a name for this checkout in the table and the JSON")
+    parser.add_argument("--single", nargs=5, default=None, help=argparse.SUPPRESS)   # root cache config amp workers
     args = parser.parse_args()
     if args.single is not None:
-        print(json.dumps(one_config(Path(args.root), args.single, args.steps, args.workers)))
+        root, cache, name, amp, workers = args.single
+        print(json.dumps(one_run(Path(root), Path(cache), args.split, name, amp, int(workers), args.steps)))
         return
-    root = Path(tempfile.mkdtemp(prefix="ffinet-train-bench-"))
-    need = max(args.batch) * 2
-    for i in range(need):
-        write_synthetic_scenario(root / "train", f"s{i:04d}", seed=i)
-    AV2Dataset(root, "train", FFINetConfig(), workers=os.cpu_count() or 1, progress=False)   # cache once
+    root = prepare_root(Path(args.data), args.split, args.scenes)
+    cache = root / "cache"
+    for name in args.configs:                          # preprocess once per config, outside the timing
+        AV2Dataset(root, args.split, FFINetConfig(**CONFIGS[name]), cache_root=cache,
+                   workers=os.cpu_count() or 1, progress=False)
     results = []
-    for b in args.batch:
-        res = subprocess.run([sys.executable, __file__, "--root", str(root), "--single", str(b),
-                              "--steps", str(args.steps), "--workers", str(args.workers)],
-                             capture_output=True, text=True, check=True)
-        results.append(json.loads(res.stdout.strip().splitlines()[-1]))
-    rows = [[r["batch_size"], r["scenes_per_s"], r["step_s"], f"{100 * r['share']['data']:.1f}%",
-             f"{100 * r['share']['forward']:.1f}%", f"{100 * r['share']['backward']:.1f}%", r["peak_rss_mib"]]
-            for r in results]
-    print_table(f"Training on CPU, AV2-size synthetic scenes, full model ({torch.get_num_threads()} threads, "
-                f"{args.workers} loader worker(s), {args.steps} timed steps)",
-                ["batch", "scenes/s", "s/step", "data", "forward", "backward+step", "peak RSS MiB"], rows)
-    write_json(args.out, {"machine": machine(), "results": results})
+    for name in args.configs:
+        for amp in args.amp:
+            for workers in args.workers:
+                res = subprocess.run([sys.executable, __file__, "--split", args.split, "--steps", str(args.steps),
+                                      "--single", str(root), str(cache), name, amp, str(workers)],
+                                     capture_output=True, text=True)
+                if res.returncode != 0:
+                    raise SystemExit(f"run {name}/{amp}/{workers} failed:\n{res.stderr[-3000:]}")
+                results.append(json.loads(res.stdout.strip().splitlines()[-1]))
+                r = results[-1]
+                print(f"{name} amp={amp} workers={workers}: {r['scenes_per_s']:.2f} scenes/s", flush=True)
+    rows = [[r["config"], r["amp"], r["loader_workers"], r["scenes_per_s"], f"{100 * r['share']['data']:.1f}%",
+             f"{100 * r['share']['forward']:.1f}%", f"{100 * r['share']['backward']:.1f}%", r["load_ms_per_scene"],
+             r["latency_ms_batch1"], r["peak_rss_mib"], r["cache_bytes_per_scene"] / 1e3] for r in results]
+    print_table(f"Training on {args.scenes} scenes of {args.data}/{args.split}, batch 16, {torch.get_num_threads()} "
+                f"threads{' (' + args.label + ')' if args.label else ''}",
+                ["config", "amp", "workers", "scenes/s", "data", "forward", "backward+step", "load ms/scene",
+                 "latency ms (batch 1)", "peak RSS MiB", "cache KB/scene"], rows)
+    write_json(args.out, {"machine": machine(), "label": args.label, "data": args.data, "split": args.split,
+                          "scenes": args.scenes, "results": results})
 
 
 if __name__ == "__main__":

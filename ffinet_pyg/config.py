@@ -16,6 +16,42 @@ from pathlib import Path
 from typing import Any, Dict, Optional, Tuple, Union
 
 
+class ConfigError(ValueError):
+    """A config value, file or field that cannot be used; the message names it."""
+
+
+def _check_field(name: str, hint: Any, value: Any) -> Any:
+    """``value`` as field ``name`` of type ``hint`` (int, float, bool, str, Optional[int],
+    Tuple[int, ...]) expects it, or :class:`ConfigError`. Bools are not numbers here, ints are floats."""
+    def bad(what: str) -> ConfigError:
+        return ConfigError(f"config field {name!r} must be {what}, got {value!r} ({type(value).__name__})")
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise bad("true or false")
+        return value
+    if hint is int or hint == Optional[int]:
+        if value is None and hint != int:
+            return None
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad("an integer" + (" or null" if hint != int else ""))
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise bad("a number")
+        if not math.isfinite(value):
+            raise bad("a finite number")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise bad("a string")
+        return value
+    if getattr(hint, "__origin__", None) is tuple:
+        if not isinstance(value, (list, tuple)) or any(isinstance(v, bool) or not isinstance(v, int) for v in value):
+            raise bad("a list of integers")
+        return tuple(value)
+    return value
+
+
 @dataclass
 class FFINetConfig:
     # --- time (Argoverse 2: T = 50 observed, T_p = 60 future steps at 10 Hz)
@@ -129,26 +165,36 @@ class FFINetConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        self.lane_dilations = tuple(int(d) for d in self.lane_dilations)
-        if self.num_hist_steps < 2 or self.num_future_steps < 1:
-            raise ValueError("num_hist_steps must be >= 2 and num_future_steps >= 1")
-        if self.lane_points < 2:
-            raise ValueError("lane_points must be >= 2")
-        if self.current_fusion not in ("nearest", "neighbors", "none"):
-            raise ValueError(f"current_fusion must be nearest, neighbors or none, got {self.current_fusion!r}")
-        if self.norm not in ("layer", "group", "batch"):
-            raise ValueError(f"norm must be layer, group or batch, got {self.norm!r}")
-        if self.cls_loss not in CLS_LOSSES:
-            raise ValueError(f"cls_loss must be one of {CLS_LOSSES}, got {self.cls_loss!r}")
+        import typing
+
+        for f, hint in typing.get_type_hints(type(self)).items():
+            setattr(self, f, _check_field(f, hint, getattr(self, f)))
+
+        def need(ok: bool, message: str) -> None:
+            if not ok:
+                raise ConfigError(message)
+        need(self.num_hist_steps >= 2 and self.num_future_steps >= 1,
+             f"num_hist_steps must be >= 2 and num_future_steps >= 1, got {self.num_hist_steps} and {self.num_future_steps}")
+        need(self.lane_points >= 2, f"lane_points must be >= 2, got {self.lane_points}")
+        for name in ("hidden", "num_modes", "epochs", "batch_size"):
+            need(getattr(self, name) >= 1, f"{name} must be at least 1, got {getattr(self, name)}")
+        for name in ("lane_encoder_layers", "l2l_layers", "lr_decay_epoch"):
+            need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
+        need(self.min_valid_steps is None or self.min_valid_steps >= 0,
+             f"min_valid_steps must be >= 0 or null, got {self.min_valid_steps}")
+        need(self.current_fusion in ("nearest", "neighbors", "none"),
+             f"current_fusion must be nearest, neighbors or none, got {self.current_fusion!r}")
+        need(self.norm in ("layer", "group", "batch"), f"norm must be layer, group or batch, got {self.norm!r}")
+        need(self.cls_loss in CLS_LOSSES, f"cls_loss must be one of {CLS_LOSSES}, got {self.cls_loss!r}")
         for name in ("position_scale", "rel_pos_scale", "endpoint_scale", "lane_neighbor_max_dist",
-                     "cls_temperature"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a positive finite number, got {v!r}")
-        if not (math.isfinite(self.joint_weight) and self.joint_weight >= 0):
-            raise ValueError(f"joint_weight must be >= 0, got {self.joint_weight!r}")
-        if any(d < 1 for d in self.lane_dilations) or len(set(self.lane_dilations)) != len(self.lane_dilations):
-            raise ValueError(f"lane_dilations must be distinct positive integers, got {self.lane_dilations}")
+                     "cls_temperature", "radius_a2l", "radius_l2a", "radius_a2a", "lr"):
+            need(getattr(self, name) > 0, f"{name} must be a positive number, got {getattr(self, name)!r}")
+        for name in ("joint_weight", "endpoint_weight", "cls_weight", "init_weight", "cls_margin", "cls_threshold",
+                     "cls_ignore", "lr_decayed", "heading_min_step", "turn_threshold", "lane_neighbor_max_angle"):
+            need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)!r}")
+        need(len(self.lane_dilations) > 0 and all(d >= 1 for d in self.lane_dilations)
+             and len(set(self.lane_dilations)) == len(self.lane_dilations),
+             f"lane_dilations must be distinct positive integers, got {list(self.lane_dilations)}")
 
     # ------------------------------------------------------------------ utils
     @property
@@ -180,29 +226,40 @@ class FFINetConfig:
         """A config from its dict. ``legacy=True`` (checkpoints): a field the dict lacks
         because it was written before that field existed takes the value that reproduces the
         model it was saved with (:data:`LEGACY_VALUES`), not today's default."""
+        if not isinstance(d, dict):
+            raise ConfigError(f"a config is a JSON object of fields, got {type(d).__name__}")
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
-            raise ValueError(f"unknown config keys {unknown}")
+            raise ConfigError(f"unknown config keys {unknown}")
         if legacy:
             d = {**{k: v for k, v in LEGACY_VALUES.items() if k not in d}, **d}
         return cls(**d)
 
     @classmethod
     def load(cls, path: Union[str, Path]) -> "FFINetConfig":
-        with open(path) as f:
-            try:
-                return cls.from_dict(json.load(f))
-            except (json.JSONDecodeError, ValueError, TypeError) as exc:
-                raise ValueError(f"{path}: not a valid FFINet config ({exc})") from None
+        """A config from a JSON file; :class:`ConfigError` naming the file and the problem."""
+        try:
+            text = Path(path).read_text()
+        except FileNotFoundError:
+            raise ConfigError(f"{path}: config file not found") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"{path}: config file not readable ({exc})") from None
+        try:
+            return cls.from_dict(json.loads(text))
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"{path}: not a JSON config ({exc})") from None
+        except (ValueError, TypeError) as exc:
+            raise ConfigError(f"{path}: not a valid FFINet config ({exc})") from None
 
     def save(self, path: Union[str, Path]) -> None:
         Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
 
     def scene_key(self) -> str:
-        """A short hash of the fields that change preprocessed scenes."""
+        """A short hash of the fields that change preprocessed scenes and of the cache format
+        (:data:`CACHE_FORMAT`): a cache written another way lives in another folder."""
         d = self.to_dict()
-        blob = json.dumps({k: d[k] for k in SCENE_FIELDS}, sort_keys=True)
+        blob = json.dumps({**{k: d[k] for k in SCENE_FIELDS}, "cache_format": CACHE_FORMAT}, sort_keys=True)
         return hashlib.sha1(blob.encode()).hexdigest()[:10]
 
 
@@ -213,6 +270,10 @@ SCENE_FIELDS: Tuple[str, ...] = (
     "radius_a2a", "lane_dilations", "lane_neighbor_filter", "lane_neighbor_max_dist",
     "lane_neighbor_max_angle",
 )
+
+#: Version of the scene cache files' layout (``ffinet_pyg.data.dataset``); part of the cache key.
+#: 1: whole graphs; 2: compact records, edges rebuilt on loading (issue 9).
+CACHE_FORMAT = 2
 
 CLS_LOSSES = ("max_margin", "cross_entropy", "soft_cross_entropy")
 

@@ -22,26 +22,33 @@ import torch
 
 from .baselines import ConstantVelocity
 from .checkpoint import CheckpointError, config_differences, load_checkpoint, load_model_state
-from .cli import add_config_args, config_from_args, given_config_fields
+from .cli import add_config_args, config_from_args, given_config_fields, nonnegative_int, positive_int
 from .config import FFINetConfig
 from .data.dataset import atomic_write_text
 from .data.errors import SceneError
 from .metrics import ForecastMetrics, GroupBreakdown, format_breakdown
 from .model import FFINet
-from .runtime import Distributed, UserError, make_loader, open_split, pick_device
+from .runtime import (Distributed, Precision, UserError, add_speed_args, check_output_file, split_coverage, add_threads_arg, configure_threads,
+                      make_loader, maybe_compile, open_split, pick_device)
 
 
 @torch.no_grad()
 def evaluate_model(model: torch.nn.Module, loader, device: torch.device, progress: bool = False,
-                   desc: str = "evaluate", breakdown: Optional[GroupBreakdown] = None) -> Dict[str, float]:
-    """Metrics of ``model`` over every batch of ``loader`` (and the per-group ``breakdown``, if given)."""
+                   desc: str = "evaluate", breakdown: Optional[GroupBreakdown] = None,
+                   precision: Optional[Precision] = None) -> Dict[str, float]:
+    """Metrics of ``model`` over every batch of ``loader`` (and the per-group ``breakdown``, if given),
+    its forward under ``precision``'s autocast when given; metrics are always float32."""
+    import contextlib
+
     from tqdm import tqdm
 
     model.eval()
     metrics = ForecastMetrics()
     for batch in tqdm(loader, desc=desc, unit="batch", disable=not progress, dynamic_ncols=True, leave=False):
         batch = batch.to(device)
-        out = model(batch)
+        with precision.autocast() if precision is not None else contextlib.nullcontext():
+            out = model(batch)
+        out = out.float()
         metrics.update(out.traj.float(), out.prob.float(), batch)
         if breakdown is not None:
             breakdown.update(out.traj.float(), out.prob.float(), batch)
@@ -97,33 +104,40 @@ def main(argv: Optional[List[str]] = None) -> int:
     src.add_argument("--checkpoint", help="a checkpoint written by ffinet_pyg.train")
     src.add_argument("--baseline", choices=["constant-velocity"], help="evaluate a reference predictor only")
     parser.add_argument("--out", default=None, help="metrics JSON to write")
-    parser.add_argument("--eval-batch-size", type=int, default=16, help="scenes a forward pass")
-    parser.add_argument("--workers", type=int, default=0, help="data loader worker processes")
+    parser.add_argument("--eval-batch-size", type=positive_int, default=16, help="scenes a forward pass")
+    parser.add_argument("--workers", type=nonnegative_int, default=0, help="data loader worker processes")
     parser.add_argument("--cache", default=None, help="scene cache root (default: see AV2Dataset)")
     parser.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ... (default: CUDA when present)")
     parser.add_argument("--breakdown", action="store_true",
                         help="also print (and write) the metrics of every agent group: focal / scored / other, "
                              "moving / stopped, object type, with top-1 accuracy and the score-loss pair share")
+    add_speed_args(parser)
+    add_threads_arg(parser)
     add_config_args(parser)
     args = parser.parse_args(argv)
-    device = pick_device(args.device)
     try:
+        device = pick_device(args.device)
+        if args.out:
+            check_output_file(args.out)
         fields = given_config_fields(args)
         given = config_from_args(args) if fields else None
         rows: Dict[str, Dict[str, float]] = {}
         start = time.perf_counter()
+        precision = Precision(args.amp, device)
         if args.checkpoint:
             model, cfg, state = model_from_checkpoint(args.checkpoint, device, given, fields)
+            model = maybe_compile(model, args.compile)
         else:
             model, cfg = None, given or FFINetConfig()
         ds = open_split(args.data_root, args.split, cfg, args.cache, workers=max(1, args.workers))
         loader = make_loader(ds, args.eval_batch_size, False, 0, Distributed(), args.workers)
+        configure_threads(args.threads)
         groups: Dict[str, GroupBreakdown] = {}
         new_groups = lambda: GroupBreakdown(cfg.cls_threshold, cfg.cls_ignore) if args.breakdown else None  # noqa: E731
         if model is not None:
             groups["FFINet"] = new_groups()
             rows["FFINet"] = evaluate_model(model, loader, device, progress=True, desc="FFINet",
-                                            breakdown=groups["FFINet"])
+                                            breakdown=groups["FFINet"], precision=precision)
         groups["constant velocity"] = new_groups()
         rows["constant velocity"] = evaluate_model(ConstantVelocity(cfg.num_future_steps), loader, device,
                                                    desc="constant velocity", breakdown=groups["constant velocity"])
@@ -133,18 +147,23 @@ def main(argv: Optional[List[str]] = None) -> int:
     except SceneError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    main_row = rows["FFINet"] if model is not None else rows["constant velocity"]
+    if not main_row.get("num_scenarios"):
+        print(f"error: nothing to score in {args.data_root}/{args.split}: no scenario has a focal agent with a "
+              f"future ({split_coverage(ds)}); a test split has no futures: use ffinet_pyg.predict",
+              file=sys.stderr)
+        return 2
     print(format_tables(rows))
     breakdown = {name: g.compute() for name, g in groups.items()} if args.breakdown else None
     if breakdown is not None:
         print("\n" + format_breakdown(breakdown))
-    print(f"\n{len(ds)} scenes of {args.data_root}/{args.split} in {time.perf_counter() - start:.1f} s")
+    print(f"\n{split_coverage(ds)} in {time.perf_counter() - start:.1f} s")
     if args.out:
-        main_row = rows["FFINet"] if model is not None else rows["constant velocity"]
         payload = dict(main_row)
         payload.update({"method": "FFINet" if model is not None else "constant-velocity",
                         "split": args.split, "data_root": str(args.data_root),
                         "checkpoint": args.checkpoint, "baseline": rows["constant velocity"],
-                        "config": cfg.to_dict()})
+                        "config": cfg.to_dict(), "scenes": len(ds), "scenes_failed": ds.failed})
         if breakdown is not None:
             payload["breakdown"] = breakdown
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)

@@ -24,6 +24,8 @@ import time
 from pathlib import Path
 from typing import List, Optional
 
+from .cli import nonnegative_int, positive_float, positive_int
+
 #: CPU-sized model for the bounded main job: the paper's architecture, narrower and with
 #: coarser lane nodes (5 centerline points a segment), trained for three epochs, the last at
 #: the decayed learning rate (the paper's step schedule, shortened). On 2 cores an epoch of
@@ -53,13 +55,13 @@ def main(argv: Optional[List[str]] = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("root", nargs="?", default=None, help="dataset root (default: generate data/sumo)")
     parser.add_argument("--out", default="runs/main")
-    parser.add_argument("--minutes", type=float, default=14.0, help="training time budget")
+    parser.add_argument("--minutes", type=positive_float, default=14.0, help="training time budget")
     parser.add_argument("--preset", choices=["cpu", "paper"], default=None)
-    parser.add_argument("--train", type=int, default=DEFAULT_COUNTS["train"], help="default data: train scenarios")
-    parser.add_argument("--val", type=int, default=DEFAULT_COUNTS["val"], help="default data: val scenarios")
+    parser.add_argument("--train", type=nonnegative_int, default=DEFAULT_COUNTS["train"], help="default data: train scenarios")
+    parser.add_argument("--val", type=nonnegative_int, default=DEFAULT_COUNTS["val"], help="default data: val scenarios")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    parser.add_argument("--figures", type=int, default=4)
+    parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1)
+    parser.add_argument("--figures", type=nonnegative_int, default=4)
     args = parser.parse_args(argv)
 
     import torch
@@ -68,7 +70,14 @@ def main(argv: Optional[List[str]] = None) -> int:
     from .config import FFINetConfig
     from .data.dataset import atomic_write_text
 
+    from .runtime import UserError, check_output_dir
+
     start = time.perf_counter()
+    try:
+        check_output_dir(args.out)
+    except UserError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     root = Path(args.root) if args.root else DEFAULT_DATA
     if args.root is None:
         try:

@@ -45,6 +45,11 @@ class FFINetOutput:
     logits: Tensor                # [N, K] mode scores
     init_traj: Optional[Tensor]   # [N, T_p, 2] initial prediction (None without future feedback)
 
+    def float(self) -> "FFINetOutput":
+        """The same output in float32 (what losses and metrics take after a mixed-precision forward)."""
+        init = self.init_traj.float() if self.init_traj is not None else None
+        return FFINetOutput(self.traj.float(), self.logits.float(), init)
+
     @property
     def prob(self) -> Tensor:
         return torch.softmax(self.logits, -1)

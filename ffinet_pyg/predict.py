@@ -20,25 +20,31 @@ import numpy as np
 import torch
 
 from .checkpoint import CheckpointError
-from .cli import add_inference_args
+from .cli import add_inference_args, nonnegative_int, positive_int
 from .data.av2_reader import FOCAL_TRACK, SCORED_TRACK
 from .evaluate import model_from_checkpoint
-from .runtime import Distributed, UserError, make_loader, open_split, pick_device
+from .runtime import (Distributed, Precision, UserError, add_speed_args, check_output_dir, split_coverage, add_threads_arg, configure_threads,
+                      make_loader, maybe_compile, open_split, pick_device)
 
 SINGLE_FILE = "single_agent_submission.parquet"
 MULTI_FILE = "multi_agent_submission.parquet"
 
 
 @torch.no_grad()
-def collect_predictions(model, loader, device, progress: bool = True):
+def collect_predictions(model, loader, device, progress: bool = True, precision: Optional[Precision] = None):
     """Per scenario: ``(single, multi)`` dicts in av2's ``ScenarioPredictions`` form."""
+    import contextlib
+
     from tqdm import tqdm
 
     single: Dict[str, Tuple[np.ndarray, Dict[str, np.ndarray]]] = {}
     multi: Dict[str, Tuple[np.ndarray, Dict[str, np.ndarray]]] = {}
+    seen: Dict[str, int] = {}
     for batch in tqdm(loader, desc="predict", unit="batch", disable=not progress, dynamic_ncols=True):
         batch = batch.to(device)
-        out = model(batch)
+        with precision.autocast() if precision is not None else contextlib.nullcontext():
+            out = model(batch)
+        out = out.float()
         city = out.to_city(batch).cpu().numpy()                    # [N, K, T_p, 2]
         prob = out.prob.double().cpu().numpy()
         agent = batch["agent"]
@@ -47,6 +53,7 @@ def collect_predictions(model, loader, device, progress: bool = True):
         track_ids = [t for ids in agent.track_id for t in ids] if isinstance(agent.track_id[0], list) \
             else list(agent.track_id)
         for b, sid in enumerate(batch.scenario_id):
+            seen[sid] = seen.get(sid, 0) + 1
             rows = np.flatnonzero(graph == b)
             focal = rows[category[rows] == FOCAL_TRACK]
             scored = rows[(category[rows] == FOCAL_TRACK) | (category[rows] == SCORED_TRACK)]
@@ -56,6 +63,12 @@ def collect_predictions(model, loader, device, progress: bool = True):
             if len(scored):
                 p = prob[scored].mean(0)
                 multi[sid] = (p / p.sum(), {track_ids[i]: city[i] for i in scored})
+    repeated = {sid: n for sid, n in seen.items() if n > 1}
+    if repeated:
+        sid, n = next(iter(sorted(repeated.items())))
+        print(f"warning: {len(repeated)} scenario_id(s) appear in more than one scenario folder (e.g. {sid}, "
+              f"{n} times): a submission has one entry per scenario_id, so only the last one is kept",
+              flush=True)
     return single, multi
 
 
@@ -75,22 +88,29 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m ffinet_pyg.predict", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_inference_args(parser, "test", "folder for the two submission files")
-    parser.add_argument("--eval-batch-size", type=int, default=16)
-    parser.add_argument("--workers", type=int, default=0)
+    parser.add_argument("--eval-batch-size", type=positive_int, default=16)
+    parser.add_argument("--workers", type=nonnegative_int, default=0)
+    add_speed_args(parser)
+    add_threads_arg(parser)
     args = parser.parse_args(argv)
-    device = pick_device(args.device)
     try:
+        device = pick_device(args.device)
+        check_output_dir(args.out)
         model, cfg, _ = model_from_checkpoint(args.checkpoint, device)
+        precision = Precision(args.amp, device)
+        model = maybe_compile(model, args.compile)
         if cfg.num_future_steps != 60 or cfg.num_modes != 6:
             raise UserError(f"Argoverse 2 submissions need 60 future steps and 6 modes; the checkpoint has "
                             f"{cfg.num_future_steps} and {cfg.num_modes}")
         ds = open_split(args.data_root, args.split, cfg, args.cache, workers=max(1, args.workers))
         loader = make_loader(ds, args.eval_batch_size, False, 0, Distributed(), args.workers)
-        single, multi = collect_predictions(model, loader, device)
+        configure_threads(args.threads)
+        single, multi = collect_predictions(model, loader, device, precision=precision)
         paths = write_submissions(single, multi, Path(args.out))
     except (UserError, CheckpointError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    print(f"predicted {split_coverage(ds)}")
     print(f"{len(single)} scenarios (single-agent) -> {paths[0]}")
     print(f"{len(multi)} scenarios, {sum(len(t) for _, t in multi.values())} scored tracks (multi-agent) -> {paths[1]}")
     return 0

@@ -14,9 +14,10 @@ import sys
 from pathlib import Path
 from typing import List, Optional
 
-from .cli import add_config_args, config_from_args
+from .cli import add_config_args, config_from_args, positive_int
 from .data.dataset import default_cache_root, load_scene, process_split
 from .data.graph import lane_relation_names
+from .runtime import UserError, check_output_dir
 
 
 def describe_graph(data, cfg) -> str:
@@ -47,7 +48,7 @@ def main(argv: Optional[List[str]] = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("root", help="dataset root holding <split>/<scenario_id>/ folders")
     parser.add_argument("--split", default="train")
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1)
     parser.add_argument("--cache", default=None, help="cache root (default <root>/processed, "
                         "or ~/.cache/ffinet_pyg/... where root is read-only)")
     parser.add_argument("--no-progress", action="store_true")
@@ -55,11 +56,17 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = parser.parse_args(argv)
     try:
         cfg = config_from_args(args)
-    except ValueError as exc:
+    except ValueError as exc:     # ConfigError included
         print(f"error: {exc}", file=sys.stderr)
         return 2
 
     raw = Path(args.root) / args.split
+    if args.cache:
+        try:
+            check_output_dir(args.cache, "--cache")
+        except UserError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
     cache_root = Path(args.cache) if args.cache else default_cache_root(args.root)
     out = cache_root / f"{args.split}-{cfg.scene_key()}"
     try:

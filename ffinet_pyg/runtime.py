@@ -21,9 +21,25 @@ class UserError(Exception):
 
 
 def pick_device(name: Optional[str] = None, local_rank: int = 0) -> torch.device:
-    """``name`` if given, else CUDA when present (this process's GPU under torchrun), else CPU."""
+    """``name`` if given, else CUDA when present (this process's GPU under torchrun), else CPU.
+    A device that does not exist here is a :class:`UserError` (before any file is read)."""
     if name:
-        return torch.device(name)
+        try:
+            device = torch.device(name)
+        except (RuntimeError, ValueError):
+            raise UserError(f"--device {name!r} is not a device name (cpu, cuda, cuda:1, mps, ...)") from None
+        if device.type == "cuda":
+            if not torch.cuda.is_available():
+                why = "torch was built without CUDA" if torch.version.cuda is None else "no CUDA GPU is visible"
+                raise UserError(f"--device {name}: CUDA is not available on this machine ({why}; torch "
+                                f"{torch.__version__})")
+            if device.index is not None and device.index >= torch.cuda.device_count():
+                raise UserError(f"--device {name}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+        elif device.type == "mps" and not torch.backends.mps.is_available():
+            raise UserError(f"--device {name}: MPS is not available on this machine")
+        elif device.type not in ("cpu", "cuda", "mps"):
+            raise UserError(f"--device {name}: only cpu, cuda and mps are supported")
+        return device
     if torch.cuda.is_available():
         return torch.device("cuda", local_rank % torch.cuda.device_count())
     return torch.device("cpu")
@@ -79,6 +95,8 @@ def open_split(root: str, split: str, cfg: FFINetConfig, cache: Optional[str] = 
     """The dataset of one split, with errors a person can act on."""
     if not Path(root).is_dir():
         raise UserError(f"data root {root} not found")
+    if cache is not None:
+        check_output_dir(cache, "--cache")
     if not (Path(root) / split).is_dir():
         have = sorted(p.name for p in Path(root).iterdir() if p.is_dir() and p.name != "processed")
         raise UserError(f"split {split!r} not found under {root} (found: {', '.join(have) or 'nothing'})")
@@ -92,6 +110,18 @@ def open_split(root: str, split: str, cfg: FFINetConfig, cache: Optional[str] = 
                         + (f" ({len(failed)} failed to preprocess, e.g. {next(iter(failed.values()))})"
                            if failed else ""))
     return ds
+
+
+def split_coverage(ds: AV2Dataset) -> str:
+    """``"N of M scenes of ROOT/SPLIT"``, with the failed ones named: what a result covers."""
+    failed = ds.failed
+    total = len(ds) + len(failed)
+    text = f"{len(ds)} of {total} scenes of {ds.raw_split_dir}"
+    if failed:
+        sid, why = next(iter(sorted(failed.items())))
+        text += (f" ({len(failed)} failed preprocessing and are not in this result, e.g. {why}; "
+                 f"all listed in {ds.cache_dir / 'index.json'})")
+    return text
 
 
 def make_loader(ds, batch_size: int, shuffle: bool, seed: int, dist_info: Distributed,
@@ -108,3 +138,164 @@ def make_loader(ds, batch_size: int, shuffle: bool, seed: int, dist_info: Distri
                                  seed=seed, drop_last=False)
     return DataLoader(ds, batch_size=batch_size // dist_info.world_size, sampler=sampler, num_workers=workers,
                       persistent_workers=workers > 0, pin_memory=torch.cuda.is_available())
+
+
+# ------------------------------------------------------------ speed options
+#: ``--amp`` values: no autocast, bfloat16 autocast (CPU and CUDA), float16 autocast with loss
+#: scaling (CUDA; on CPU it falls back to bfloat16, which needs no scaling).
+AMP_MODES = ("off", "bf16", "fp16")
+
+
+def add_speed_args(parser) -> None:
+    """``--amp`` and ``--compile``, shared by train, evaluate and predict."""
+    parser.add_argument("--amp", choices=AMP_MODES, default="off",
+                        help="mixed precision: bf16 or fp16 autocast (fp16 needs CUDA; on CPU it falls back "
+                             "to bf16). Losses, metrics and the sparse lane aggregation stay float32")
+    parser.add_argument("--compile", action="store_true",
+                        help="torch.compile the model (dynamic shapes); if compiling fails the command "
+                             "says so and runs the model as it is")
+
+
+class Precision:
+    """The autocast (and, for fp16, the loss scaler) that ``--amp`` asks for on ``device``."""
+
+    def __init__(self, amp: str, device: torch.device) -> None:
+        if amp not in AMP_MODES:
+            raise UserError(f"--amp must be one of {', '.join(AMP_MODES)}, got {amp!r}")
+        if amp == "fp16" and device.type != "cuda":
+            print(f"note: --amp fp16 needs CUDA; using bf16 on {device.type}", flush=True)
+            amp = "bf16"
+        self.amp, self.device = amp, device
+        self.dtype = {"bf16": torch.bfloat16, "fp16": torch.float16}.get(amp)
+        self.scaler = torch.amp.GradScaler(device.type, enabled=amp == "fp16")
+
+    def autocast(self):
+        return torch.autocast(self.device.type, dtype=self.dtype or torch.float32, enabled=self.dtype is not None)
+
+
+class CompiledModel(torch.nn.Module):
+    """``torch.compile(module)``, run as the module itself wherever compiling fails.
+
+    The first call compiles; if that raises (no C++ compiler for inductor on CPU, an op the
+    backend cannot trace, ...), the reason is printed once and every call runs the module
+    eagerly. After one successful compiled call, errors are the model's and are raised.
+    ``FFINET_COMPILE_BACKEND`` picks another backend (``eager``, ``aot_eager``: what tests use).
+    """
+
+    def __init__(self, module: torch.nn.Module) -> None:
+        super().__init__()
+        self.module = module
+        backend = os.environ.get("FFINET_COMPILE_BACKEND", "inductor")
+        # kept out of the module tree (a plain attribute), so parameters are registered once
+        self.__dict__["_compiled"] = torch.compile(module, dynamic=True, backend=backend)
+        self._proven = False
+
+    def forward(self, *args, **kwargs):
+        if self._compiled is None:
+            return self.module(*args, **kwargs)
+        try:
+            out = self._compiled(*args, **kwargs)
+        except Exception as exc:
+            if self._proven:
+                raise
+            print(f"note: --compile failed ({type(exc).__name__}: {str(exc).strip().splitlines()[0][:200]}); "
+                  "running the model uncompiled", flush=True)
+            self.__dict__["_compiled"] = None
+            return self.module(*args, **kwargs)
+        self._proven = True
+        return out
+
+
+def maybe_compile(module: torch.nn.Module, enabled: bool) -> torch.nn.Module:
+    return CompiledModel(module) if enabled else module
+
+
+# ---------------------------------------------------------------- threads
+def runnable_elsewhere(samples: int = 5, interval: float = 0.05) -> Optional[float]:
+    """Threads of *other* processes ready to run right now (Linux ``/proc/loadavg``'s instantaneous
+    count, minus this one, averaged over a few samples); None where it cannot be read."""
+    import time
+
+    counts = []
+    for _ in range(samples):
+        try:
+            running = int(Path("/proc/loadavg").read_text().split()[3].split("/")[0])
+        except (OSError, ValueError, IndexError):
+            return None
+        counts.append(max(0, running - 1))
+        time.sleep(interval)
+    return sum(counts) / len(counts)
+
+
+def configure_threads(requested: Optional[int] = None, processes: int = 1, quiet: bool = False) -> int:
+    """Set torch's intra-op threads: ``requested`` if given, else the cores not busy with other work.
+
+    torch's OpenMP threads spin while they wait for each other. On cores that other processes
+    share, that spinning made a 2-thread training step 3x slower on 2 cores (458 vs 139 ms a scene
+    with one thread; README "Threads"). So by default a command counts the threads of other
+    processes that are ready to run when it starts and uses only the remaining cores (at least
+    one), saying so. A quiet machine gets every core, with the default (fastest) wait policy.
+    ``processes`` (a torchrun job's processes on this machine) share the free cores. A set
+    ``OMP_NUM_THREADS`` is left as it is.
+    """
+    if requested is not None:
+        if requested < 1:
+            raise UserError(f"--threads must be at least 1, got {requested}")
+        torch.set_num_threads(requested)
+        return requested
+    if os.environ.get("OMP_NUM_THREADS"):          # the user (or a launcher) already chose
+        return torch.get_num_threads()
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:
+        cores = os.cpu_count() or 1
+    busy = runnable_elsewhere()
+    free = cores if busy is None else max(1, min(cores, round(cores - busy)))
+    threads = max(1, free // max(1, processes))
+    if free < cores and not quiet:
+        print(f"note: other processes keep {busy:.1f} of the {cores} cores busy: using {threads} torch thread(s) "
+              "(spin-waiting threads on shared cores run several times slower; --threads N overrides)", flush=True)
+    torch.set_num_threads(threads)
+    return threads
+
+
+def add_threads_arg(parser) -> None:
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch CPU threads (default: the cores that other processes leave free)")
+
+
+# ------------------------------------------------------------ output paths
+def _nearest_existing(path: Path) -> Path:
+    p = path
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def _check_writable_under(path: Path, flag: str) -> None:
+    base = _nearest_existing(path.parent if not path.exists() else path)
+    if not base.is_dir():
+        raise UserError(f"{flag} {path}: {base} is a file, not a folder")
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise UserError(f"{flag} {path}: no permission to write in {base}")
+
+
+def check_output_dir(path, flag: str = "--out") -> Path:
+    """``path`` can be a folder we write into: not an existing file, under a writable folder.
+    Checked before any work, so a bad path costs nothing."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise UserError(f"{flag} {path}: is a file; a folder is expected")
+    _check_writable_under(path, flag)
+    return path
+
+
+def check_output_file(path, flag: str = "--out") -> Path:
+    """``path`` can be written as a file: not an existing folder, under a writable folder."""
+    path = Path(path)
+    if path.is_dir():
+        raise UserError(f"{flag} {path}: is a folder; a file name is expected")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise UserError(f"{flag} {path}: exists and is not writable")
+    _check_writable_under(path.parent if str(path.parent) else Path("."), flag)
+    return path

@@ -35,14 +35,16 @@ from torch.nn.parallel import DistributedDataParallel
 
 from .checkpoint import (CheckpointError, config_differences, load_checkpoint, load_model_state, save_checkpoint,
                          set_rng_state)
-from .cli import add_config_args, config_from_args, given_config_fields
-from .config import FFINetConfig
+from .cli import (add_config_args, config_from_args, given_config_fields, nonnegative_int, positive_float,
+                  positive_int)
+from .config import ConfigError, FFINetConfig
 from .data.dataset import atomic_write_text
 from .data.errors import SceneError
 from .evaluate import evaluate_model
 from .losses import FFINetLoss
 from .model import FFINet
-from .runtime import Distributed, UserError, make_loader, open_split, pick_device
+from .runtime import (Distributed, Precision, UserError, add_speed_args, check_output_dir, add_threads_arg, configure_threads,
+                      make_loader, maybe_compile, open_split, pick_device)
 
 LOSS_KEYS = ("total", "reg", "end", "cls", "init", "joint")
 #: the validation metric that picks ``best.pt``: the paper's headline metric.
@@ -75,7 +77,7 @@ class Trainer:
         self.dist = Distributed.from_env()
         self.device = pick_device(args.device, self.dist.local_rank)
         self.dist.init(self.device)
-        self.out = Path(args.out)
+        self.out = check_output_dir(args.out)
         self.start_epoch, self.step, self.history = 0, 0, []
         self.best: Optional[float] = None
         state = None
@@ -97,10 +99,19 @@ class Trainer:
             self.start_epoch, self.step = state["epoch"], state["step"]
             extra = state.get("extra", {})
             self.best, self.history = extra.get("best"), list(extra.get("history", []))
+            if self.best is not None and not (self.out / "best.pt").is_file():
+                # a run whose best.pt was lost (deleted, or a kill between the two writes of an older
+                # version): forget the recorded best, so that the next epoch writes best.pt again
+                print(f"note: {self.out / 'best.pt'} is missing; the next epoch will write it", flush=True)
+                self.best = None
         self.loss_fn = FFINetLoss(self.cfg)
-        self.net = (DistributedDataParallel(self.model, device_ids=[self.device] if self.device.type == "cuda"
-                                            else None) if self.dist.enabled else self.model)
+        self.precision = Precision(args.amp, self.device)
+        net = (DistributedDataParallel(self.model, device_ids=[self.device] if self.device.type == "cuda"
+                                       else None) if self.dist.enabled else self.model)
+        self.net = maybe_compile(net, args.compile)
         self._open_data()
+        # after preprocessing (its worker processes are gone): the cores other work leaves free
+        self.threads = configure_threads(args.threads, self.dist.world_size, quiet=not self.dist.is_main)
 
     # ------------------------------------------------------------------ setup
     def _resume_state(self) -> Dict:
@@ -159,19 +170,21 @@ class Trainer:
                    disable=not self.dist.is_main or self.args.no_progress, dynamic_ncols=True)
         for batch in bar:
             batch = batch.to(self.device, non_blocking=True)
-            out = self.net(batch)
-            part = self.loss_fn.partial(out, batch)
+            with self.precision.autocast():
+                out = self.net(batch)
+            part = self.loss_fn.partial(out.float(), batch)      # losses in float32 whatever --amp
             counts = self.dist.all_sum(torch.stack([part[k] for k in FFINetLoss.COUNTS]).detach())
             terms = self.loss_fn.combine(part, dict(zip(FFINetLoss.COUNTS, counts)))
             # DDP averages gradients over processes: scale so that they sum instead
             self.optimizer.zero_grad(set_to_none=True)
-            (terms["total"] * self.dist.world_size).backward()
+            self.precision.scaler.scale(terms["total"] * self.dist.world_size).backward()
             logged = self.dist.all_sum(torch.stack([terms[k].detach() for k in LOSS_KEYS]))
             if not torch.isfinite(logged).all():
                 raise TrainingStopped(f"non-finite loss at epoch {epoch + 1}, step {self.step + 1} "
                                       f"({dict(zip(LOSS_KEYS, logged.tolist()))}); stopped before any "
                                       f"checkpoint was overwritten; the last good one is {self.out / 'last.pt'}")
-            self.optimizer.step()
+            self.precision.scaler.step(self.optimizer)     # a plain step unless --amp fp16
+            self.precision.scaler.update()
             self.step += 1
             batches += 1
             n = int(self.dist.all_sum(torch.tensor(batch.num_graphs, device=self.device)))
@@ -214,7 +227,7 @@ class Trainer:
         if self.val_loader is None:
             return {}
         metrics = evaluate_model(self.model, self.val_loader, self.device, progress=not self.args.no_progress,
-                                 desc="validate")
+                                 desc="validate", precision=self.precision)
         return {f"val_{k}": v for k, v in metrics.items()}
 
     def _write_epoch(self, row: Dict) -> None:
@@ -235,7 +248,8 @@ class Trainer:
             self._drop_steps_after(self.step)
             if self.start_epoch:
                 print(f"resuming {self.out} at epoch {self.start_epoch + 1}/{self.cfg.epochs} (step {self.step})")
-            print(f"training on {self.device} x{self.dist.world_size}: {len(self.train_set)} train scenes, "
+            print(f"training on {self.device} x{self.dist.world_size} ({self.threads} CPU thread(s)): "
+                  f"{len(self.train_set)} train scenes, "
                   f"{len(self.val_set) if self.val_set is not None else 0} val scenes, "
                   f"{self.model.num_parameters() / 1e6:.3f} M parameters, batch {self.cfg.batch_size}, "
                   f"{self.cfg.epochs} epochs (lr {self.cfg.lr:g} -> {self.cfg.lr_decayed:g} at epoch "
@@ -264,11 +278,13 @@ class Trainer:
                     self.best = score
                 self.history.append(row)
                 extra = {"best": self.best, "history": self.history}
-                save_checkpoint(self.out / "last.pt", model=self.model, optimizer=self.optimizer, config=self.cfg,
-                                epoch=epoch + 1, step=self.step, extra=extra)
+                # best.pt first: last.pt records this epoch as the best, so a kill between the two
+                # writes must leave the new best.pt (and the old last.pt, which redoes this epoch)
                 if improved:
                     save_checkpoint(self.out / "best.pt", model=self.model, optimizer=None, config=self.cfg,
                                     epoch=epoch + 1, step=self.step, extra=extra)
+                save_checkpoint(self.out / "last.pt", model=self.model, optimizer=self.optimizer, config=self.cfg,
+                                epoch=epoch + 1, step=self.step, extra=extra)
                 self._write_epoch(row)
                 shown = {k: row[k] for k in ("train_total", "val_brier_minFDE_k6", "val_minFDE_k6", "val_minFDE_k1",
                                              "val_avgMinFDE", "val_actorCR") if k in row}
@@ -280,11 +296,15 @@ class Trainer:
                    "best_val_brier_minFDE_k6" if self.val_set is not None else "best_train_loss": self.best,
                    "last": self.history[-1] if self.history else {},
                    "seconds_this_session": time.perf_counter() - run_start, "stopped_by_time_limit": stopped_early,
-                   "world_size": self.dist.world_size, "device": str(self.device), "config": self.cfg.to_dict()}
+                   "world_size": self.dist.world_size, "device": str(self.device), "amp": self.precision.amp,
+                   "compile": bool(self.args.compile), "config": self.cfg.to_dict()}
         if self.dist.is_main:
             atomic_write_text(json.dumps(summary, indent=2, default=float) + "\n", self.out / "summary.json")
             plot_curves(self.history, self.out / "curves.png")
-            print(f"done: checkpoints {self.out / 'best.pt'} and {self.out / 'last.pt'}, logs {self.out / 'metrics.csv'}")
+            written = [str(self.out / n) for n in ("best.pt", "last.pt") if (self.out / n).is_file()]
+            missing = [n for n in ("best.pt", "last.pt") if not (self.out / n).is_file()]
+            print(f"done: checkpoints {' and '.join(written) or 'none'}, logs {self.out / 'metrics.csv'}"
+                  + (f" ({', '.join(missing)} not written: no epoch has a finite validation score)" if missing else ""))
         return summary
 
 
@@ -322,14 +342,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--val-split", default="val", help="validated after every epoch when it exists")
     parser.add_argument("--out", required=True, help="run folder: checkpoints and logs")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from last.pt")
-    parser.add_argument("--workers", type=int, default=0, help="data loader worker processes")
-    parser.add_argument("--preprocess-workers", type=int, default=os.cpu_count() or 1)
-    parser.add_argument("--eval-batch-size", type=int, default=16)
+    parser.add_argument("--workers", type=nonnegative_int, default=0, help="data loader worker processes")
+    parser.add_argument("--preprocess-workers", type=positive_int, default=os.cpu_count() or 1)
+    parser.add_argument("--eval-batch-size", type=positive_int, default=16)
     parser.add_argument("--cache", default=None, help="scene cache root (default: see AV2Dataset)")
     parser.add_argument("--device", default=None, help="cpu, cuda, ... (default: CUDA when present)")
     parser.add_argument("--no-progress", action="store_true")
-    parser.add_argument("--time-limit", type=float, default=None,
+    parser.add_argument("--time-limit", type=positive_float, default=None,
                         help="seconds: start no new epoch after this (the schedule is not rescaled)")
+    add_speed_args(parser)
+    add_threads_arg(parser)
     add_config_args(parser)
     return parser
 
@@ -340,7 +362,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     try:
         trainer = Trainer(args)
         trainer.run()
-    except (UserError, CheckpointError) as exc:
+    except (UserError, CheckpointError, ConfigError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except (TrainingStopped, SceneError) as exc:

@@ -19,11 +19,11 @@ import numpy as np
 import torch
 
 from .checkpoint import CheckpointError
-from .cli import add_inference_args
+from .cli import add_inference_args, positive_int
 from .data.av2_reader import FOCAL_TRACK, SCORED_TRACK
 from .data.decompose import restore_agent_future, restore_agent_history, restore_lane_points
 from .evaluate import model_from_checkpoint
-from .runtime import UserError, open_split, pick_device
+from .runtime import UserError, check_output_dir, open_split, pick_device
 
 
 def draw_scene(ax, data, out, agents: np.ndarray, radius: Optional[float] = None, center=None) -> None:
@@ -120,10 +120,11 @@ def main(argv: Optional[List[str]] = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_inference_args(parser, "val", "folder for the PNG files")
     parser.add_argument("--scenario", nargs="*", default=None, help="scenario ids (default: the first --num)")
-    parser.add_argument("--num", type=int, default=4)
+    parser.add_argument("--num", type=positive_int, default=4)
     args = parser.parse_args(argv)
-    device = pick_device(args.device)
     try:
+        device = pick_device(args.device)
+        check_output_dir(args.out)
         model, cfg, _ = model_from_checkpoint(args.checkpoint, device)
         ds = open_split(args.data_root, args.split, cfg, args.cache)
         ids = args.scenario or ds.scenario_ids[:args.num]

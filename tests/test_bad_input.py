@@ -90,8 +90,71 @@ def make_unknown_type(split):
     return d, "scenario_unknown-type.parquet", "unknown object type(s) ['spaceship']"
 
 
+def _rewrite(d, sid, change):
+    """Rewrite a scenario parquet with ``change(table) -> table`` (pyarrow)."""
+    import pyarrow.parquet as pq
+
+    p = d / f"scenario_{sid}.parquet"
+    pq.write_table(change(pq.read_table(p)), p)
+    return p
+
+
+def _set_column(table, name, array):
+    return table.set_column(table.schema.get_field_index(name), name, array)
+
+
+def make_huge_num_timestamps(split):
+    import pyarrow as pa
+
+    d = _write(split, "huge-steps")
+    _rewrite(d, "huge-steps", lambda t: _set_column(t, "num_timestamps", pa.array([100_000_000] * t.num_rows, pa.int64())))
+    return d, "scenario_huge-steps.parquet", "num_timestamps is 100000000"
+
+
+def make_far_position(split):
+    m, cols = _cols()
+    cols["position_x"][7] = 1e20
+    d = _write(split, "far-pos", cols, m)
+    return d, "scenario_far-pos.parquet", "positions beyond 1e+06 m"
+
+
+def make_far_map(split):
+    m, cols = _cols()
+    lane = next(iter(m["lane_segments"].values()))
+    lane["left_lane_boundary"][0]["x"] = 3e9
+    d = _write(split, "far-map", cols, m)
+    return d, "log_map_archive_far-map.json", "coordinates beyond 1e+06 m"
+
+
+def make_string_positions(split):
+    import pyarrow as pa
+
+    d = _write(split, "str-pos")
+    _rewrite(d, "str-pos", lambda t: _set_column(t, "position_x", pa.array([str(v) for v in t.column("position_x").to_pylist()])))
+    return d, "scenario_str-pos.parquet", "column 'position_x' holds string"
+
+
+def make_float_timestep(split):
+    import pyarrow as pa
+
+    d = _write(split, "float-step")
+    _rewrite(d, "float-step", lambda t: _set_column(t, "timestep", pa.array(t.column("timestep").to_numpy().astype(float))))
+    return d, "scenario_float-step.parquet", "column 'timestep' holds double"
+
+
+def make_two_parquets(split):
+    d = _write(split, "two-parquets")
+    src = d / "scenario_two-parquets.parquet"
+    for name in ("scenario_a.parquet", "scenario_b.parquet"):
+        (d / name).write_bytes(src.read_bytes())
+    src.unlink()
+    return d, "two-parquets", "ambiguous: 2 scenario_*.parquet files"
+
+
 BAD = [make_missing_map, make_missing_parquet, make_corrupt_parquet, make_corrupt_map,
-       make_no_current_agent, make_nan_position, make_inf_position, make_short_lane, make_unknown_type]
+       make_no_current_agent, make_nan_position, make_inf_position, make_short_lane, make_unknown_type,
+       make_huge_num_timestamps, make_far_position, make_far_map, make_string_positions, make_float_timestep,
+       make_two_parquets]
 
 
 @pytest.mark.parametrize("maker", BAD, ids=lambda f: f.__name__[5:])
@@ -131,5 +194,5 @@ def test_bad_scenes_do_not_stop_the_rest(tmp_path, capsys, monkeypatch):
                  "--workers", "1", "--no-progress"])
     text = capsys.readouterr().out
     assert code == 1
-    assert "9 failed" in text and all(sid in text for sid in expected)
+    assert f"{len(BAD)} failed" in text and all(sid in text for sid in expected)
     assert main([str(tmp_path / "nowhere"), "--split", "val", "--no-progress"]) == 2

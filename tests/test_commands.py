@@ -242,3 +242,193 @@ def test_nan_loss_stops_before_overwriting_the_good_checkpoint(data_root, tmp_pa
     state = load_checkpoint(run / "last.pt")
     assert state["epoch"] == 1
     assert all(torch.isfinite(v).all() for v in state["model"].values())
+
+
+def test_amp_and_compile_run_on_cpu(data_root, tmp_path):
+    """--amp bf16 (and fp16, which falls back to bf16 on CPU) and --compile run train, evaluate and
+    predict on CPU. A bf16 forward stays close to the float32 one: the same model, in lower precision."""
+    from torch_geometric.data import Batch
+
+    from ffinet_pyg import FFINet, FFINetConfig
+    from ffinet_pyg.data import process_scene
+    from ffinet_pyg.runtime import Precision
+
+    run = tmp_path / "run"
+    res = run_module("ffinet_pyg.train", "--data-root", data_root, "--out", run, "--epochs", 1, *SMALL,
+                     "--amp", "fp16", "--compile", env={"FFINET_COMPILE_BACKEND": "eager"})
+    assert res.returncode == 0, res.stderr
+    assert "fp16 needs CUDA; using bf16" in res.stdout
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["amp"] == "bf16" and summary["compile"] is True
+    assert np.isfinite(summary["last"]["train_total"])
+    res = run_module("ffinet_pyg.evaluate", "--data-root", data_root, "--split", "val", "--checkpoint",
+                     run / "last.pt", "--amp", "bf16", "--out", tmp_path / "m.json")
+    assert res.returncode == 0, res.stderr
+    assert np.isfinite(json.loads((tmp_path / "m.json").read_text())["minFDE_k6"])
+    res = run_module("ffinet_pyg.predict", "--data-root", data_root, "--split", "val", "--checkpoint",
+                     run / "last.pt", "--amp", "bf16", "--compile", "--out", tmp_path / "sub",
+                     env={"FFINET_COMPILE_BACKEND": "eager"})
+    assert res.returncode == 0, res.stderr
+
+    cfg = FFINetConfig(hidden=32, lane_points=5)
+    batch = Batch.from_data_list([process_scene(p, cfg) for p in sorted((data_root / "val").iterdir())])
+    torch.manual_seed(0)
+    model = FFINet(cfg).eval()
+    with torch.no_grad():
+        ref = model(batch)
+        with Precision("bf16", torch.device("cpu")).autocast():
+            low = model(batch).float()
+    err = (low.traj - ref.traj).norm(dim=-1).mean() / ref.traj.norm(dim=-1).mean()
+    assert err < 0.05, err
+
+
+@pytest.mark.parametrize("kill_at", [1, 2, 3])
+def test_a_kill_at_any_checkpoint_write_keeps_best_pt(data_root, tmp_path, monkeypatch, kill_at, capsys):
+    """Killed at the k-th checkpoint write (best.pt and last.pt of epoch 1, then of epoch 2), then
+    resumed: both files exist at the end and best.pt holds the epoch of lowest validation score."""
+    from ffinet_pyg import train
+    from ffinet_pyg.checkpoint import save_checkpoint
+
+    calls = {"n": 0}
+
+    def dying(path, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == kill_at:
+            raise KeyboardInterrupt(f"killed before writing {path}")
+        save_checkpoint(path, **kwargs)
+    monkeypatch.setattr(train, "save_checkpoint", dying)
+    run = tmp_path / "run"
+    argv = ["--data-root", str(data_root), "--out", str(run), "--epochs", "2", *SMALL]
+    with pytest.raises(KeyboardInterrupt):
+        train.main(argv)
+    if (run / "last.pt").exists():
+        assert train.main(argv + ["--resume"]) == 0
+    else:                                   # killed before the first last.pt: nothing to resume
+        assert train.main(argv) == 0
+    out = capsys.readouterr().out
+    assert (run / "best.pt").is_file() and (run / "last.pt").is_file()
+    assert f"done: checkpoints {run / 'best.pt'} and {run / 'last.pt'}" in out
+    rows = read_csv(run / "metrics.csv")
+    best_epoch = min(rows, key=lambda r: float(r["val_brier_minFDE_k6"]))["epoch"]
+    assert load_checkpoint(run / "best.pt")["epoch"] == int(best_epoch)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--epochs", "0"], "epochs must be at least 1"),
+    (["--epochs", "-1"], "epochs must be at least 1"),
+    (["--batch-size", "0"], "batch_size must be at least 1"),
+    (["--batch-size", "-2"], "batch_size must be at least 1"),
+    (["--hidden", "-4"], "hidden must be at least 1"),
+    (["--lr", "nan"], "'lr' must be a finite number"),
+    (["--lr", "-1"], "lr must be a positive number"),
+    (["--radius-a2a", "inf"], "'radius_a2a' must be a finite number"),
+    (["--threads", "0"], "--threads must be at least 1"),
+    (["--device", "nonsense"], "is not a device name"),
+    (["--device", "cuda:0"], "CUDA is not available"),
+])
+def test_bad_values_answer_one_line_before_any_work(data_root, tmp_path, capsys, argv, message):
+    from ffinet_pyg import train
+
+    if "cuda" in argv[-1] and torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    run = tmp_path / "run"
+    assert train.main(["--data-root", str(data_root), "--out", str(run), *SMALL, *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and message in err and "Traceback" not in err
+    assert not (run / "last.pt").exists()
+
+
+def test_bad_config_files_and_output_paths(data_root, tmp_path, capsys):
+    from ffinet_pyg import evaluate, predict, train
+
+    cases = {"missing.json": None, "notjson.json": "{hidden: 3", "unknown.json": '{"hiden": 3}',
+             "type.json": '{"hidden": "sixteen"}', "list.json": "[1, 2]"}
+    expect = {"missing.json": "config file not found", "notjson.json": "not a JSON config",
+              "unknown.json": "unknown config keys ['hiden']", "type.json": "'hidden' must be an integer",
+              "list.json": "JSON object"}
+    for name, text in cases.items():
+        if text is not None:
+            (tmp_path / name).write_text(text)
+        code = train.main(["--data-root", str(data_root), "--out", str(tmp_path / "r"), "--config", str(tmp_path / name)])
+        err = capsys.readouterr().err
+        assert code == 2 and expect[name] in err and str(tmp_path / name) in err, (name, err)
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    assert train.main(["--data-root", str(data_root), "--out", str(a_file), *SMALL]) == 2
+    assert "is a file; a folder is expected" in capsys.readouterr().err
+    assert evaluate.main(["--data-root", str(data_root), "--baseline", "constant-velocity", "--out", str(tmp_path)]) == 2
+    assert "is a folder; a file name is expected" in capsys.readouterr().err
+    assert predict.main(["--data-root", str(data_root), "--checkpoint", str(a_file), "--out", str(a_file)]) == 2
+    assert "is a file; a folder is expected" in capsys.readouterr().err
+    assert evaluate.main(["--data-root", str(data_root), "--baseline", "constant-velocity", "--cache", str(a_file)]) == 2
+    assert "--cache" in capsys.readouterr().err
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        if not os.access(locked, os.W_OK):        # root may write anywhere: then nothing to check
+            assert evaluate.main(["--data-root", str(data_root), "--baseline", "constant-velocity",
+                                  "--out", str(locked / "m.json")]) == 2
+            assert "no permission to write" in capsys.readouterr().err
+    finally:
+        locked.chmod(0o700)
+
+
+def test_corrupt_scene_read_in_a_loader_worker_names_the_file(data_root, tmp_path):
+    """A cached scene that safe loading refuses (its error is many lines long), read in a DataLoader
+    worker process: the one-line message still names the file."""
+    import collections
+    import shutil
+
+    root = tmp_path / "root"
+    shutil.copytree(data_root / "train", root / "train", symlinks=True)
+    cache = tmp_path / "cache"
+    assert run_module("ffinet_pyg.preprocess", root, "--split", "train", "--cache", cache,
+                      "--no-progress").returncode == 0
+    victim = next(cache.glob("train-*/train-002.pt"))
+    torch.save({"version": 2, "record": collections.OrderedDict(a=collections.Counter("x"))}, victim)
+    res = run_module("ffinet_pyg.train", "--data-root", root, "--cache", cache, "--out", tmp_path / "r",
+                     "--epochs", 1, "--workers", 1, *SMALL)
+    assert res.returncode == 1, res.stderr
+    last = res.stderr.strip().splitlines()[-1]
+    assert str(victim) in last and "corrupt cached scene" in last, res.stderr
+
+
+def test_results_say_what_they_cover(data_root, tmp_path, sample_dir):
+    """evaluate / predict name the scenes that failed preprocessing, refuse a split with nothing to
+    score, and warn when two folders carry one scenario_id."""
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    from ffinet_pyg.data.synthetic import write_synthetic_scenario
+
+    root = tmp_path / "root"
+    (root / "val").mkdir(parents=True)
+    for i in range(2):
+        write_synthetic_scenario(root / "val", f"ok-{i}", seed=i, num_agents=8, num_roads=2, segments_per_lane=4)
+    (root / "val" / "broken").mkdir()
+    res = run_module("ffinet_pyg.evaluate", "--data-root", root, "--split", "val", "--baseline",
+                     "constant-velocity", "--out", tmp_path / "m.json")
+    assert res.returncode == 0, res.stderr
+    assert "2 of 3 scenes" in res.stdout and "1 failed preprocessing" in res.stdout and "broken" in res.stdout
+    assert json.loads((tmp_path / "m.json").read_text())["scenes_failed"].keys() == {"broken"}
+
+    (root / "test").mkdir()
+    d = write_synthetic_scenario(root / "test", "future-less", seed=5, num_agents=8, num_roads=2, segments_per_lane=4)
+    p = d / "scenario_future-less.parquet"
+    t = pq.read_table(p)
+    pq.write_table(t.filter(pc.less(t.column("timestep"), 50)), p)
+    res = run_module("ffinet_pyg.evaluate", "--data-root", root, "--split", "test", "--baseline",
+                     "constant-velocity", "--out", tmp_path / "t.json")
+    assert res.returncode == 2 and "nothing to score" in res.stderr and not (tmp_path / "t.json").exists()
+
+    run = tmp_path / "run"
+    assert run_module("ffinet_pyg.train", "--data-root", data_root, "--out", run, "--epochs", 1,
+                      *SMALL).returncode == 0
+    (root / "dup").mkdir()
+    for name in ("copy-a", "copy-b"):
+        (root / "dup" / name).symlink_to(sample_dir)
+    res = run_module("ffinet_pyg.predict", "--data-root", root, "--split", "dup", "--checkpoint", run / "last.pt",
+                     "--out", tmp_path / "sub")
+    assert res.returncode == 0, res.stderr
+    assert "appear in more than one scenario folder" in res.stdout and "2 of 2 scenes" in res.stdout

@@ -113,3 +113,80 @@ def test_real_sample_through_dataset(sample_dir, tmp_path):
     (root / "val" / sample_dir.name).symlink_to(sample_dir)   # read in place, never copied
     ds = AV2Dataset(root, "val", progress=False)
     assert len(ds) == 1 and ds[0].scenario_id == sample_dir.name
+
+
+def _assert_same_graph(a, b):
+    assert a.node_types == b.node_types and sorted(a.edge_types) == sorted(b.edge_types)
+    for store_a in a.node_stores + a.edge_stores:
+        key = store_a._key
+        store_b = b[key] if key is not None else b
+        assert sorted(store_a.keys()) == sorted(store_b.keys()), key
+        for k, v in store_a.items():
+            if isinstance(v, torch.Tensor):
+                assert v.dtype == store_b[k].dtype and torch.equal(v, store_b[k]), (key, k)
+            else:
+                assert v == store_b[k], (key, k)
+
+
+def test_compact_cache_rebuilds_the_whole_graph_exactly(sample_dir, tmp_path):
+    """The cache keeps no edges and no lane nodes; what loading rebuilds equals the graph
+    built straight from the files, every tensor bit for bit (the real scene and a synthetic one)."""
+    from ffinet_pyg.data.synthetic import write_synthetic_scenario
+
+    root = tmp_path / "root"
+    (root / "val").mkdir(parents=True)
+    (root / "val" / sample_dir.name).symlink_to(sample_dir)
+    write_synthetic_scenario(root / "val", "syn-000", seed=3, num_agents=20)
+    cfg = FFINetConfig(lane_points=5)
+    ds = AV2Dataset(root, "val", config=cfg, progress=False)
+    for i, sid in enumerate(ds.scenario_ids):
+        raw = torch.load(ds.cache_dir / f"{sid}.pt", weights_only=True)
+        assert raw["version"] == dataset_mod.FORMAT_VERSION
+        flat = repr(raw["record"].keys()) + repr(raw["record"]["agent"].keys())
+        assert "edge_index" not in flat and "lane" not in raw["record"]     # segments only
+        _assert_same_graph(ds[i], process_scene(root / "val" / sid, cfg))
+
+
+def test_cache_of_another_format_is_not_read(synthetic_root, monkeypatch):
+    """A cache folder written in another format is never reused: the format is part of the key,
+    and a stray file of another format is reported as such, naming it."""
+    from ffinet_pyg import config as config_mod
+
+    key = FFINetConfig().scene_key()
+    monkeypatch.setattr(config_mod, "CACHE_FORMAT", config_mod.CACHE_FORMAT + 1)
+    assert FFINetConfig().scene_key() != key
+    monkeypatch.undo()
+    ds = AV2Dataset(synthetic_root, "train", progress=False)
+    torch.save({"version": 1, "graph": {}, "nodes": {}, "edges": {}}, ds.cache_dir / "syn-000.pt")
+    with pytest.raises(SceneError, match="syn-000.pt: corrupt cached scene.*format version"):
+        ds[0]
+
+
+def test_a_second_preprocess_leaves_a_running_one_alone(synthetic_root, monkeypatch):
+    """Temp files of a process that still runs survive another run's start-up; a dead process's go;
+    a scene that cannot be written fails alone, named, and the rest of the split is processed."""
+    import subprocess
+    import sys
+
+    ds = AV2Dataset(synthetic_root, "train", progress=False)
+    (ds.cache_dir / "index.json").unlink()
+    (ds.cache_dir / "syn-001.pt").unlink()
+    alive = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        mine = ds.cache_dir / f".syn-001.pt.{alive.pid}.tmp"
+        mine.write_bytes(b"in flight")
+        dead = ds.cache_dir / ".syn-009.pt.999999999.tmp"
+        dead.write_bytes(b"left by a killed run")
+        real_save = torch.save
+
+        def failing_save(obj, f, *args, **kwargs):
+            if "syn-001" in str(f):
+                raise OSError(28, "No space left on device")
+            return real_save(obj, f, *args, **kwargs)
+        monkeypatch.setattr(dataset_mod.torch, "save", failing_save)
+        again = AV2Dataset(synthetic_root, "train", progress=False)
+        assert mine.exists() and not dead.exists()
+        assert set(again.failed) == {"syn-001"} and "No space left on device" in again.failed["syn-001"]
+        assert "syn-001.pt" in again.failed["syn-001"] and len(again) == 2
+    finally:
+        alive.kill()

@@ -95,11 +95,11 @@ def brute_lane_topology(successor, left, right, pos, n, dilations):
 
 def test_lane_topology_equals_reference(sample_files):
     from ffinet_pyg.data import read_map
-    from ffinet_pyg.data.decompose import decompose_lanes
+    from ffinet_pyg.data.decompose import decompose_lanes, lane_nodes
 
     lanes = read_map(sample_files[1])
     cfg = FFINetConfig(lane_dilations=(1, 2, 3, 8))
-    node = decompose_lanes(lanes, np.zeros(2), 0.0, cfg)
+    node = lane_nodes(decompose_lanes(lanes, np.zeros(2), 0.0, cfg))
     pos = torch.as_tensor(node["pos"], dtype=torch.float32)
     n = cfg.lane_points - 1
     got = lane_topology(lanes.successor, lanes.left_neighbor, lanes.right_neighbor, pos, n, cfg.lane_dilations)
@@ -180,11 +180,11 @@ def brute_filtered_side_edges(successor, nb, pos, heading, n, max_dist, max_angl
 
 def test_lane_neighbor_filter_equals_reference_and_drops_oncoming_lanes(sample_files):
     from ffinet_pyg.data import read_map
-    from ffinet_pyg.data.decompose import decompose_lanes
+    from ffinet_pyg.data.decompose import decompose_lanes, lane_nodes
 
     lanes = read_map(sample_files[1])
     cfg = FFINetConfig()
-    node = decompose_lanes(lanes, np.zeros(2), 0.0, cfg)
+    node = lane_nodes(decompose_lanes(lanes, np.zeros(2), 0.0, cfg))
     pos = torch.as_tensor(node["pos"], dtype=torch.float32)
     heading = torch.as_tensor(node["heading"], dtype=torch.float32)
     n = cfg.lane_points - 1

@@ -126,6 +126,28 @@ def test_lane_gcn_with_edge_terms_equals_dense_reference():
     torch.testing.assert_close(xs.grad, xe.grad, atol=1e-5, rtol=1e-5)
 
 
+def test_relation_adjacency_sorted_fast_path_equals_merge():
+    """Sorted, repeat-free edges (what scene graphs and their batches carry) take the O(E) path;
+    it gives the same matrix as sorting and merging, and a repeated edge still counts twice."""
+    from ffinet_pyg.nn.lane_gcn import relation_adjacency
+
+    torch.manual_seed(0)
+    n, r = 9, 4
+    pairs = torch.unique(torch.stack([torch.randint(0, n, (60,)), torch.randint(0, n, (60,)),
+                                      torch.randint(0, r, (60,))]), dim=1)    # (src, dst, rel), unique
+    src, dst, rel = pairs
+    order = torch.argsort((dst * r + rel) * n + src)
+    ei_sorted, rel_sorted = torch.stack([src, dst])[:, order], rel[order]
+    dense = torch.zeros(n * r, n)
+    dense.index_put_((dst * r + rel, src), torch.ones(src.numel()), accumulate=True)
+    fast = relation_adjacency(ei_sorted, rel_sorted, n, r)
+    shuffled = torch.randperm(src.numel())
+    merged = relation_adjacency(torch.stack([src, dst])[:, shuffled], rel[shuffled], n, r)
+    assert torch.equal(fast.to_dense(), dense) and torch.equal(merged.to_dense(), dense)
+    twice = relation_adjacency(torch.cat([ei_sorted, ei_sorted[:, :1]], 1), torch.cat([rel_sorted, rel_sorted[:1]]), n, r)
+    assert twice.to_dense().sum() == src.numel() + 1
+
+
 def test_isolated_node_gets_mlp1_of_mlp2():
     torch.manual_seed(0)
     x_src, x_dst, ei, rel_pos, rel_heading = random_bipartite(0)

@@ -141,3 +141,40 @@ def test_main_job_end_to_end(tmp_path, monkeypatch):
     assert "constant velocity" in (out / "metrics.txt").read_text()
     assert len(list((out / "figures").glob("*.png"))) == 1
     assert (out / "run" / "best.pt").is_file() and (tmp_path / "data" / "sumo" / "generation.json").is_file()
+
+
+def _foreign_folder(split_dir, name="user-scene"):
+    """A scenario folder the generator did not write (a user's own)."""
+    from ffinet_pyg.data.synthetic import write_synthetic_scenario
+
+    write_synthetic_scenario(split_dir, name, seed=1, num_agents=4, num_roads=2, segments_per_lane=3)
+    return split_dir / name
+
+
+def test_generator_never_removes_what_it_did_not_write(tmp_path):
+    from ffinet_pyg.sim.__main__ import main as sim_main
+
+    out = tmp_path / "R"
+    user = _foreign_folder(out / "train")
+    before = sorted(p.name for p in user.iterdir())
+    # a split given no count is not touched
+    assert sim_main(["generate", "--out", str(out), "--test", "1", "--workers", "1", "--seed", "2",
+                     "--no-progress"]) == 0
+    assert sorted(p.name for p in user.iterdir()) == before and len(folders(out / "test")) == 1
+    # a requested split holding a foreign folder is refused, nothing changed
+    assert sim_main(["generate", "--out", str(out), "--train", "2", "--seed", "2", "--workers", "1",
+                     "--no-progress"]) == 2
+    assert folders(out / "train") == [user]
+    # unless the user says so: the foreign folder is kept and not counted
+    assert sim_main(["generate", "--out", str(out), "--train", "2", "--seed", "2", "--workers", "1",
+                     "--no-progress", "--allow-foreign"]) == 0
+    assert user in folders(out / "train") and len(folders(out / "train")) == 3
+    # a rerun without --test (or --train) keeps those splits whole
+    assert sim_main(["generate", "--out", str(out), "--val", "1", "--seed", "2", "--workers", "1",
+                     "--no-progress", "--allow-foreign"]) == 0
+    assert len(folders(out / "test")) == 1 and len(folders(out / "train")) == 3
+    # another seed into the same folder is refused; so are negative counts
+    assert sim_main(["generate", "--out", str(out), "--val", "1", "--seed", "3", "--no-progress"]) == 2
+    with pytest.raises(SystemExit) as info:
+        sim_main(["generate", "--out", str(out), "--train", "-5", "--no-progress"])
+    assert info.value.code == 2

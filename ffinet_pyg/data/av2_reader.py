@@ -46,6 +46,16 @@ _SCENARIO_COLUMNS = (
     "position_x", "position_y", "heading", "velocity_x", "velocity_y",
     "scenario_id", "focal_track_id", "city", "num_timestamps",
 )
+#: the kind of value av2's scenario schema holds in each column ("int", "float" or "str").
+_COLUMN_KINDS = dict(track_id="str", object_type="str", object_category="int", timestep="int",
+                     position_x="float", position_y="float", heading="float", velocity_x="float",
+                     velocity_y="float", scenario_id="str", focal_track_id="str", city="str",
+                     num_timestamps="int")
+#: Argoverse 2 motion-forecasting scenarios are 11 s at 10 Hz: no file may size arrays beyond it.
+MAX_TIMESTAMPS = 110
+#: |x|, |y| bound (m) on every coordinate read: Argoverse 2 city frames span a few km; beyond
+#: this, float32 scene tensors lose centimetres and overflow in squared distances.
+COORD_LIMIT = 1.0e6
 
 
 @dataclass
@@ -109,16 +119,41 @@ def find_scenario_files(scenario_dir: PathLike) -> Tuple[Path, Path]:
     parquet = scenario_dir / f"scenario_{sid}.parquet"
     if not parquet.is_file():
         found = sorted(scenario_dir.glob("scenario_*.parquet"))
-        if len(found) != 1:
+        if len(found) > 1:
+            raise SceneError(scenario_dir, f"ambiguous: {len(found)} scenario_*.parquet files "
+                             f"({', '.join(p.name for p in found[:3])}) and none named scenario_{sid}.parquet")
+        if not found:
             raise SceneError(parquet, "scenario parquet file not found")
         parquet = found[0]
     map_json = scenario_dir / f"log_map_archive_{sid}.json"
     if not map_json.is_file():
         found = sorted(scenario_dir.glob("log_map_archive_*.json"))
-        if len(found) != 1:
+        if len(found) > 1:
+            raise SceneError(scenario_dir, f"ambiguous: {len(found)} log_map_archive_*.json files "
+                             f"({', '.join(p.name for p in found[:3])}) and none named log_map_archive_{sid}.json")
+        if not found:
             raise SceneError(map_json, "map archive (log_map_archive_*.json) not found")
         map_json = found[0]
     return parquet, map_json
+
+
+def _check_schema(path: Path, table) -> None:
+    """Every column holds the kind of value av2's schema gives it, or a SceneError naming it."""
+    import pyarrow as pa
+
+    for name, kind in _COLUMN_KINDS.items():
+        t = table.schema.field(name).type
+        if pa.types.is_dictionary(t):
+            t = t.value_type
+        ok = {"int": pa.types.is_integer(t),
+              "float": pa.types.is_floating(t) or pa.types.is_integer(t),
+              "str": pa.types.is_string(t) or pa.types.is_large_string(t)}[kind]
+        if not ok:
+            want = {"int": "integers", "float": "numbers", "str": "strings"}[kind]
+            raise SceneError(path, f"column {name!r} holds {t}, av2's scenario schema has {want} there")
+    for name in ("position_x", "position_y", "track_id", "object_type", "object_category", "num_timestamps"):
+        if table.column(name).null_count:
+            raise SceneError(path, f"column {name!r} has empty (null) values")
 
 
 def read_scenario(path: PathLike) -> ScenarioArrays:
@@ -139,13 +174,18 @@ def read_scenario(path: PathLike) -> ScenarioArrays:
         raise SceneError(path, f"cannot read parquet ({exc})") from None
     if missing:
         raise SceneError(path, f"missing columns {missing}")
+    _check_schema(path, table)
     if table.num_rows == 0:
         raise SceneError(path, "scenario has no rows")
 
     def first(name: str):
         return table.column(name)[0].as_py()
 
-    num_steps = int(first("num_timestamps"))
+    num_steps = first("num_timestamps")
+    if num_steps is None or not 1 <= num_steps <= MAX_TIMESTAMPS:
+        raise SceneError(path, f"num_timestamps is {num_steps}; Argoverse 2 scenarios have 1 to "
+                         f"{MAX_TIMESTAMPS} steps (nothing was allocated)")
+    num_steps = int(num_steps)
     # Track ids: dictionary-encode, then renumber so that tracks follow the
     # sorted-id order of av2's loader.
     enc = table.column("track_id").combine_chunks().dictionary_encode()
@@ -156,7 +196,9 @@ def read_scenario(path: PathLike) -> ScenarioArrays:
     track = rank[enc.indices.to_numpy(zero_copy_only=False)]
     names = names[order]
 
-    step = table.column("timestep").to_numpy()
+    step = table.column("timestep").to_numpy(zero_copy_only=False)
+    if np.ma.is_masked(step) or table.column("timestep").null_count:
+        raise SceneError(path, "column 'timestep' has empty (null) values")
     if step.min() < 0 or step.max() >= num_steps:
         raise SceneError(path, f"timestep outside [0, {num_steps})")
     num_tracks = len(names)
@@ -169,16 +211,23 @@ def read_scenario(path: PathLike) -> ScenarioArrays:
     if bad.any():
         ids = sorted(set(names[track[bad]]))
         raise SceneError(path, f"non-finite positions (NaN/inf) in tracks {ids[:5]}")
+    far = (np.abs(xy) > COORD_LIMIT).any(-1)
+    if far.any():
+        ids = sorted(set(names[track[far]]))
+        raise SceneError(path, f"positions beyond {COORD_LIMIT:.0e} m (e.g. {np.abs(xy[far]).max():.3g}) in "
+                         f"tracks {ids[:5]}")
 
     valid = np.zeros(num_tracks * num_steps, dtype=bool)
     valid[flat] = True
     position = np.zeros((num_tracks * num_steps, 2))
     position[flat] = xy
     heading = np.zeros(num_tracks * num_steps)
-    heading[flat] = np.nan_to_num(table.column("heading").to_numpy())
+    raw_heading = table.column("heading").to_numpy(zero_copy_only=False).astype(np.float64)
+    heading[flat] = np.where(np.isfinite(raw_heading), raw_heading, 0.0)
     velocity = np.zeros((num_tracks * num_steps, 2))
-    velocity[flat] = np.nan_to_num(np.stack(
-        [table.column("velocity_x").to_numpy(), table.column("velocity_y").to_numpy()], -1))
+    raw_velocity = np.stack([table.column("velocity_x").to_numpy(zero_copy_only=False),
+                             table.column("velocity_y").to_numpy(zero_copy_only=False)], -1).astype(np.float64)
+    velocity[flat] = np.where(np.isfinite(raw_velocity) & (np.abs(raw_velocity) < COORD_LIMIT), raw_velocity, 0.0)
 
     # Per-track constants: take them from each track's first row.
     first_row = np.full(num_tracks, -1)
@@ -267,6 +316,8 @@ def read_map(path: PathLike) -> MapArrays:
     for name, arr in (("left_lane_boundary", left_xyz), ("right_lane_boundary", right_xyz)):
         if not np.isfinite(arr).all():
             raise SceneError(path, f"non-finite coordinates in a {name}")
+        if arr.size and np.abs(arr[:, :2]).max() > COORD_LIMIT:
+            raise SceneError(path, f"coordinates beyond {COORD_LIMIT:.0e} m in a {name}")
     return MapArrays(
         path=str(path),
         lane_id=lane_id,

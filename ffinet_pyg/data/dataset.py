@@ -5,10 +5,14 @@ Layout read (as the Argoverse 2 download lays it out)::
     <root>/<split>/<scenario_id>/scenario_<scenario_id>.parquet
     <root>/<split>/<scenario_id>/log_map_archive_<scenario_id>.json
 
-Each scene is processed once (read -> decompose -> build graph) into
+Each scene is processed once (read -> decompose) into a compact record
+(:func:`~ffinet_pyg.data.graph.scene_record`) at
 ``<cache>/<split>-<scene_key>/<scenario_id>.pt``, where ``scene_key`` hashes
-the config fields that change a scene (radii, lengths, ...): changing them
-starts a fresh cache instead of mixing incompatible scenes.
+the config fields that change a scene (radii, lengths, ...) and the cache
+format: changing them starts a fresh cache instead of mixing incompatible scenes.
+Loading rebuilds the graph (lane nodes, l2l topology, radius and nearest edges,
+a few milliseconds, in the DataLoader's workers): the stored l2l edges alone
+were 2/3 of a full graph's bytes.
 
 Processing runs in worker processes with a progress bar, writes every file
 atomically (temp file + rename, so a killed run leaves no half-written scene),
@@ -31,64 +35,20 @@ from typing import Callable, Dict, List, Optional, Tuple, Union
 import torch
 from torch_geometric.data import Dataset, HeteroData
 
-from ..config import FFINetConfig
+from ..config import CACHE_FORMAT, FFINetConfig
 from .av2_reader import find_scenario_files, read_map, read_scenario
 from .decompose import decompose
 from .errors import SceneError
-from .graph import build_scene_graph
+from .graph import graph_from_record, scene_record
 
 PathLike = Union[str, Path]
 INDEX_FILE = "index.json"
 #: below this many scenes per worker, processing stays in the calling process.
 MIN_SCENES_PER_WORKER = 16
-FORMAT_VERSION = 1
+FORMAT_VERSION = CACHE_FORMAT
 
 
-# ----------------------------------------------------------- (de)serialize
-_INT32 = torch.iinfo(torch.int32)
-
-
-def _pack(value):
-    # int64 indices and labels travel as int32 (half the bytes); the graph
-    # never holds int32 itself, so unpacking widens every int32 back.
-    if isinstance(value, torch.Tensor) and value.dtype == torch.long and (
-            value.numel() == 0 or (_INT32.min <= value.min() and value.max() <= _INT32.max)):
-        return value.to(torch.int32)
-    return value
-
-
-def _unpack(value):
-    if isinstance(value, torch.Tensor) and value.dtype == torch.int32:
-        return value.long()
-    return value
-
-
-def graph_to_dict(data: HeteroData) -> Dict:
-    """A scene graph as nested dicts of tensors and strings (weights_only-safe)."""
-    out: Dict = {"version": FORMAT_VERSION, "graph": {}, "nodes": {}, "edges": {}}
-    for key, value in data._global_store.items():
-        out["graph"][key] = _pack(value)
-    for ntype in data.node_types:
-        out["nodes"][ntype] = {k: _pack(v) for k, v in data[ntype].items()}
-    for etype in data.edge_types:
-        out["edges"]["__".join(etype)] = {k: _pack(v) for k, v in data[etype].items()}
-    return out
-
-
-def graph_from_dict(d: Dict) -> HeteroData:
-    data = HeteroData()
-    for key, value in d["graph"].items():
-        data[key] = _unpack(value)
-    for ntype, store in d["nodes"].items():
-        for key, value in store.items():
-            data[ntype][key] = _unpack(value)
-    for name, store in d["edges"].items():
-        etype = tuple(name.split("__"))
-        for key, value in store.items():
-            data[etype][key] = _unpack(value)
-    return data
-
-
+# ------------------------------------------------------------------- files
 def atomic_torch_save(obj, path: PathLike) -> None:
     """``torch.save`` to a temp file in the same folder, then rename over ``path``."""
     path = Path(path)
@@ -109,26 +69,56 @@ def atomic_write_text(text: str, path: PathLike) -> None:
 
 
 def load_scene(path: PathLike) -> HeteroData:
-    """Read a cached scene; a corrupt file raises :class:`SceneError`."""
+    """Read a cached scene and rebuild its graph; a corrupt file raises :class:`SceneError`."""
     try:
         d = torch.load(path, weights_only=True)
         if not isinstance(d, dict) or d.get("version") != FORMAT_VERSION:
             raise ValueError(f"not a scene cache file of format version {FORMAT_VERSION}")
-        return graph_from_dict(d)
+        return graph_from_record(d["record"])
     except FileNotFoundError:
         raise SceneError(path, "cached scene not found") from None
     except Exception as exc:  # torch raises several types for a damaged file
-        raise SceneError(path, f"corrupt cached scene ({type(exc).__name__}: {exc}); "
+        cause = (str(exc).strip().splitlines() or [""])[0][:200]
+        raise SceneError(path, f"corrupt cached scene ({type(exc).__name__}: {cause}); "
                          "delete it and rerun preprocessing") from None
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:        # alive, someone else's
+        return True
+    return True
+
+
+def remove_stale_temp_files(folder: Path) -> int:
+    """Delete the temp files (``.<name>.<pid>.tmp``) that a killed run left in ``folder``: only this
+    process's own or those of a process that no longer exists, never those of a run still writing
+    (two ``preprocess`` of one root may run at once). Returns how many were removed."""
+    removed = 0
+    for tmp in folder.glob(".*.tmp"):
+        parts = tmp.name.rsplit(".", 2)
+        pid = int(parts[1]) if len(parts) == 3 and parts[1].isdigit() else None
+        if pid is None or pid == os.getpid() or not _pid_alive(pid):
+            tmp.unlink(missing_ok=True)
+            removed += 1
+    return removed
+
+
 # -------------------------------------------------------------- processing
-def process_scene(scenario_dir: PathLike, cfg: FFINetConfig) -> HeteroData:
-    """One scenario folder -> scene graph (read -> decompose -> build graph)."""
+def process_record(scenario_dir: PathLike, cfg: FFINetConfig) -> Dict:
+    """One scenario folder -> the compact record the cache keeps (read -> decompose)."""
     parquet, map_json = find_scenario_files(scenario_dir)
     scen = read_scenario(parquet)
     lanes = read_map(map_json)
-    return build_scene_graph(decompose(scen, lanes, cfg), cfg)
+    return scene_record(decompose(scen, lanes, cfg), cfg)
+
+
+def process_scene(scenario_dir: PathLike, cfg: FFINetConfig) -> HeteroData:
+    """One scenario folder -> scene graph (read -> decompose -> build graph)."""
+    return graph_from_record(process_record(scenario_dir, cfg))
 
 
 def _init_worker() -> None:
@@ -139,15 +129,18 @@ def _process_one(args: Tuple[str, str, Dict]) -> Tuple[str, Optional[str], Dict[
     scenario_dir, out_path, cfg_dict = args
     sid = Path(scenario_dir).name
     try:
-        data = process_scene(scenario_dir, FFINetConfig.from_dict(cfg_dict))
+        rec = process_record(scenario_dir, FFINetConfig.from_dict(cfg_dict))
     except SceneError as exc:
         return sid, str(exc), {}
     except Exception as exc:  # an unexpected failure is reported, never fatal
         return sid, f"{scenario_dir}: unexpected {type(exc).__name__}: {exc}", {}
-    atomic_torch_save(graph_to_dict(data), out_path)
-    sizes = {"agents": data["agent"].num_nodes, "lanes": data["lane"].num_nodes}
-    sizes.update({(et[1] if et[1] != "nearest" else f"nearest_{et[0]}"): data[et].num_edges
-                  for et in data.edge_types})
+    try:
+        atomic_torch_save({"version": FORMAT_VERSION, "record": rec}, out_path)
+    except OSError as exc:     # a full disk, a folder removed under us: this scene fails, the run goes on
+        return sid, f"{out_path}: cannot write the cached scene ({exc.strerror or exc})", {}
+    points = rec["lane_segment"]["points"]
+    sizes = {"agents": rec["agent"]["pos"].size(0), "lane segments": points.size(0),
+             "lane nodes": points.size(0) * (points.size(1) - 1), "bytes": Path(out_path).stat().st_size}
     return sid, None, sizes
 
 
@@ -190,8 +183,7 @@ def process_split(raw_dir: PathLike, out_dir: PathLike, cfg: FFINetConfig,
     if not raw_dir.is_dir():
         raise FileNotFoundError(f"{raw_dir}: split folder not found")
     out_dir.mkdir(parents=True, exist_ok=True)
-    for stale in out_dir.glob(".*.tmp"):  # left by a killed run
-        stale.unlink(missing_ok=True)
+    remove_stale_temp_files(out_dir)
     scenes = sorted(p for p in raw_dir.iterdir() if p.is_dir())
     if not scenes:
         raise FileNotFoundError(f"{raw_dir}: no scenario folders in this split")

@@ -60,10 +60,17 @@ class DecomposedScene:
     origin: np.ndarray        # [2] float64, city coordinates of the scene origin
     theta: float              # scene rotation (focal heading in the city frame)
     agent: Dict[str, np.ndarray]
-    lane: Dict[str, np.ndarray]
+    #: lane segments: scene-frame ``points [S, P, 2]`` and the attributes of
+    #: :data:`SEGMENT_ATTRS` (:func:`lane_nodes` turns them into lane nodes).
+    lane_segment: Dict[str, np.ndarray]
     #: segment-level topology: ``successor`` [E, 2] rows, ``left_neighbor`` and
     #: ``right_neighbor`` [S] (-1 where none), all as lane-segment indices.
     lane_topology: Dict[str, np.ndarray]
+
+    @property
+    def lane(self) -> Dict[str, np.ndarray]:
+        """Lane nodes (:func:`lane_nodes`)."""
+        return lane_nodes(self.lane_segment)
 
 
 def agent_headings(position: np.ndarray, valid: np.ndarray, recorded: np.ndarray,
@@ -120,35 +127,48 @@ def decompose_agents(scen: ScenarioArrays, cfg: FFINetConfig):
     return origin, theta_s, agent
 
 
+SEGMENT_ATTRS = ("lane_type", "is_intersection", "left_mark", "right_mark", "turn", "segment_id")
+
+
 def decompose_lanes(lanes: MapArrays, origin: np.ndarray, theta_s: float, cfg: FFINetConfig):
-    """Lane segments as LaneGCN-style chains of lane nodes, in the scene frame."""
+    """Lane segments in the scene frame: ``points [S, P, 2]`` (float32, what the cache keeps)
+    and the per-segment attributes of :data:`SEGMENT_ATTRS`; :func:`lane_nodes` makes the
+    LaneGCN-style chains of lane nodes from them."""
     c = lane_centerlines(lanes, cfg.lane_points)                  # [S, P, 2] city
     v = c[:, 1:] - c[:, :-1]                                       # [S, P-1, 2]
     heading = np.arctan2(v[..., 1], v[..., 0])
     total_turn = wrap_angle(heading[:, -1] - heading[:, 0])
     turn = np.where(total_turn > cfg.turn_threshold, TURN_LEFT,
                     np.where(total_turn < -cfg.turn_threshold, TURN_RIGHT, TURN_NONE))
-    n = cfg.lane_points - 1
-    per_node = lambda a: np.repeat(a, n)  # noqa: E731
-    centre = 0.5 * (c[:, 1:] + c[:, :-1]).reshape(-1, 2)
+    points = rotate(c - origin, -theta_s).astype(np.float32)
+    return dict(points=points, lane_type=lanes.lane_type, is_intersection=lanes.is_intersection,
+                left_mark=lanes.left_mark, right_mark=lanes.right_mark, turn=turn, segment_id=lanes.lane_id)
+
+
+def lane_nodes(segments: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
+    """Lane nodes from lane segments (:func:`decompose_lanes`): node ``s * n + k`` is the vector
+    from point ``k`` to point ``k + 1`` of segment ``s``, with its centre ``pos``, ``heading`` (the
+    vector's direction) and ``x`` (the vector in its own frame, ``(length, 0)``); attributes are
+    repeated per node. The graph and the scene cache both go through this one function."""
+    c = np.asarray(segments["points"], np.float32)
+    v = c[:, 1:] - c[:, :-1]
+    n = v.shape[1]
     length = np.hypot(v[..., 0], v[..., 1]).reshape(-1)
-    return dict(
-        pos=rotate(centre - origin, -theta_s),
-        heading=wrap_angle(heading.reshape(-1) - theta_s),
-        x=np.stack([length, np.zeros_like(length)], -1),
-        lane_type=per_node(lanes.lane_type), is_intersection=per_node(lanes.is_intersection),
-        left_mark=per_node(lanes.left_mark), right_mark=per_node(lanes.right_mark),
-        turn=per_node(turn), segment_id=per_node(lanes.lane_id),
-    )
+    nodes = dict(pos=(0.5 * (c[:, 1:] + c[:, :-1])).reshape(-1, 2),
+                 heading=np.arctan2(v[..., 1], v[..., 0]).reshape(-1),
+                 x=np.stack([length, np.zeros_like(length)], -1))
+    nodes.update({key: np.repeat(np.asarray(segments[key]), n) for key in SEGMENT_ATTRS})
+    return nodes
 
 
 def decompose(scen: ScenarioArrays, lanes: MapArrays, cfg: FFINetConfig) -> DecomposedScene:
     """Decompose a scenario and its map (paper III-B)."""
     origin, theta_s, agent = decompose_agents(scen, cfg)
-    lane = decompose_lanes(lanes, origin, theta_s, cfg)
+    segments = decompose_lanes(lanes, origin, theta_s, cfg)
     topology = dict(successor=lanes.successor, left_neighbor=lanes.left_neighbor,
                     right_neighbor=lanes.right_neighbor)
-    return DecomposedScene(scen.scenario_id, scen.city, origin, theta_s, agent, lane, topology)
+    return DecomposedScene(scen.scenario_id, scen.city, origin, theta_s, agent, segments, topology)
+
 
 
 # ----------------------------------------------------------------- restoring

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Union
+from typing import Optional, Union
+
+_MARKER = "SceneError: "
 
 
 class SceneError(ValueError):
@@ -13,7 +15,13 @@ class SceneError(ValueError):
     failure in a worker process can be reported as one line in a summary.
     """
 
-    def __init__(self, path: Union[str, Path], problem: str) -> None:
+    def __init__(self, path: Union[str, Path], problem: Optional[str] = None) -> None:
+        if problem is None:
+            # one argument: the error's own message back (unpickling), or a DataLoader worker's
+            # re-raise, whose message is the worker's whole traceback: keep the error's line
+            text = str(path)
+            line = next((ln for ln in reversed(text.splitlines()) if _MARKER in ln), text.strip())
+            path, _, problem = line.split(_MARKER, 1)[-1].partition(": ")
         self.path = str(path)
-        self.problem = problem
-        super().__init__(f"{self.path}: {problem}")
+        self.problem = " ".join(str(problem).split())       # one line, whatever the cause said
+        super().__init__(f"{self.path}: {self.problem}")

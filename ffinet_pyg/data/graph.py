@@ -32,9 +32,9 @@ import torch
 from torch import Tensor
 from torch_geometric.data import HeteroData
 
-from ..config import FFINetConfig
+from ..config import SCENE_FIELDS, FFINetConfig
 from ..geometry import relative_pose
-from .decompose import DecomposedScene
+from .decompose import DecomposedScene, lane_nodes
 
 A2L = ("agent", "a2l", "lane")
 L2A = ("lane", "l2a", "agent")
@@ -183,7 +183,11 @@ def lane_topology(successor: np.ndarray, left_neighbor: np.ndarray, right_neighb
     parts = pre + suc + side
     edge_index = torch.cat(parts, 1)
     relation = torch.cat([torch.full((p.size(1),), i, dtype=torch.long) for i, p in enumerate(parts)])
-    return dict(edge_index=edge_index, relation=relation)
+    # sorted by (target, relation, source): a batch of such scenes stays sorted, so the model
+    # builds its sparse adjacency in O(E) (``relation_adjacency``) instead of sorting every batch
+    key = (edge_index[1] * len(parts) + relation) * max(num_nodes, 1) + edge_index[0]
+    order = torch.argsort(key)
+    return dict(edge_index=edge_index[:, order], relation=relation[order])
 
 
 def _nearest_side_edges(nb: np.ndarray, lane_pos: Tensor, n: int) -> Tensor:
@@ -205,17 +209,23 @@ def _filtered_side_edges(nb: np.ndarray, successor: np.ndarray, lane_pos: Tensor
     seg = np.flatnonzero(nb >= 0)
     if len(seg) == 0:
         return torch.empty(2, 0, dtype=torch.long)
-    # candidate segments: the neighbour itself, its predecessors and its successors
-    has_nb = sp.csr_matrix((np.ones(len(seg), dtype=bool), (seg, nb[seg])), shape=(num_seg, num_seg))
-    link = sp.csr_matrix((np.ones(len(successor), dtype=bool), (successor[:, 0], successor[:, 1])),
-                         shape=(num_seg, num_seg))
-    near = (link + link.T + sp.identity(num_seg, dtype=bool, format="csr")).astype(bool)
-    pairs = (has_nb @ near).tocoo()                                     # (segment, candidate segment)
-    other = pairs.row != pairs.col
+    # candidate segments of s: nb[s], its predecessors and its successors. ``near`` lists, per
+    # segment, itself and every segment linked to it either way (CSR arrays, no scipy objects:
+    # this runs for every scene loaded)
+    rows = np.concatenate([successor[:, 0], successor[:, 1], np.arange(num_seg)])
+    cols = np.concatenate([successor[:, 1], successor[:, 0], np.arange(num_seg)])
+    order = np.argsort(rows, kind="stable")
+    near = cols[order]
+    ptr = np.zeros(num_seg + 1, dtype=np.int64)
+    np.cumsum(np.bincount(rows, minlength=num_seg), out=ptr[1:])
+    start, count = ptr[nb[seg]], ptr[nb[seg] + 1] - ptr[nb[seg]]
+    flat = np.repeat(start - np.cumsum(count) + count, count) + np.arange(count.sum())
+    pair = np.unique(np.repeat(seg, count) * num_seg + near[flat])      # sorted by (segment, candidate)
+    s_of, c_of = pair // num_seg, pair % num_seg
+    other = s_of != c_of
     if not other.any():
         return torch.empty(2, 0, dtype=torch.long)
-    order = np.lexsort((pairs.col[other], pairs.row[other]))
-    s_of, c_of = pairs.row[other][order], pairs.col[other][order]
+    s_of, c_of = s_of[other], c_of[other]
     arange = np.arange(n)[None]
     dst = torch.as_tensor(s_of[:, None] * n + arange, dtype=torch.long)  # [P, n]
     cand = torch.as_tensor(c_of[:, None] * n + arange, dtype=torch.long)  # [P, n]
@@ -233,40 +243,81 @@ def _filtered_side_edges(nb: np.ndarray, successor: np.ndarray, lane_pos: Tensor
 
 
 # -------------------------------------------------------------- the graph
-def build_scene_graph(dec: DecomposedScene, cfg: FFINetConfig, method: str = "cluster") -> HeteroData:
-    """A decomposed scene as a ``HeteroData`` with every edge type."""
+#: what :func:`scene_record` keeps, by part; everything else is rebuilt by :func:`graph_from_record`.
+AGENT_FIELDS = ("pos", "heading", "x", "x_mask", "y", "y_mask", "loss_mask", "object_type", "category")
+TOPOLOGY_FIELDS = ("successor", "left_neighbor", "right_neighbor")
+
+
+def scene_record(dec: DecomposedScene, cfg: FFINetConfig) -> Dict:
+    """What a scene cache file keeps: a scene graph minus everything :func:`graph_from_record`
+    rebuilds cheaply (lane nodes from segment points, the l2l topology from the segment lists,
+    radius and nearest edges with their relative poses).
+
+    Plain dicts of tensors and strings (``torch.load(weights_only=True)``-safe). Arrays have
+    their narrowest exact dtype (int8 / int32 for small integers, bool masks, float32 points);
+    the config fields that the rebuild needs travel with it, so a record rebuilds without a config.
+    """
+    a, seg, topo = dec.agent, dec.lane_segment, dec.lane_topology
+    small = lambda v: torch.as_tensor(np.asarray(v).astype(np.int8))    # noqa: E731  (enum codes)
+    i32 = lambda v: torch.as_tensor(np.asarray(v).astype(np.int32))     # noqa: E731
+    d = cfg.to_dict()
+    return dict(
+        scenario_id=dec.scenario_id, city=dec.city,
+        origin=torch.as_tensor(dec.origin, dtype=torch.float64).view(1, 2),
+        theta=torch.tensor([dec.theta], dtype=torch.float64),
+        config={k: d[k] for k in SCENE_FIELDS},
+        agent=dict(
+            pos=torch.as_tensor(a["pos"], dtype=torch.float32), heading=torch.as_tensor(a["heading"], dtype=torch.float32),
+            x=torch.as_tensor(a["x"], dtype=torch.float32), x_mask=torch.as_tensor(a["x_mask"], dtype=torch.bool),
+            y=torch.as_tensor(a["y"], dtype=torch.float32), y_mask=torch.as_tensor(a["y_mask"], dtype=torch.bool),
+            loss_mask=torch.as_tensor(a["loss_mask"], dtype=torch.bool),
+            object_type=small(a["object_type"]), category=small(a["category"]),
+            track_id=[str(t) for t in a["track_id"]]),
+        lane_segment=dict(
+            points=torch.as_tensor(seg["points"], dtype=torch.float32),
+            lane_type=small(seg["lane_type"]), is_intersection=torch.as_tensor(np.asarray(seg["is_intersection"], bool)),
+            left_mark=small(seg["left_mark"]), right_mark=small(seg["right_mark"]), turn=small(seg["turn"]),
+            segment_id=torch.as_tensor(np.asarray(seg["segment_id"], np.int64))),
+        lane_topology={k: i32(topo[k]) for k in TOPOLOGY_FIELDS},
+    )
+
+
+def graph_from_record(rec: Dict, method: str = "cluster") -> HeteroData:
+    """A scene graph (every node and edge type) from a :func:`scene_record`."""
+    cfg = FFINetConfig(**rec["config"])
     f32 = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
-    i64 = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.long)    # noqa: E731
-    b = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.bool)      # noqa: E731
     data = HeteroData()
-    data.scenario_id = dec.scenario_id
-    data.city = dec.city
-    data.origin = torch.as_tensor(dec.origin, dtype=torch.float64).view(1, 2)
-    data.theta = torch.tensor([dec.theta], dtype=torch.float64)
+    data.scenario_id = rec["scenario_id"]
+    data.city = rec["city"]
+    data.origin, data.theta = rec["origin"], rec["theta"]
 
-    a = dec.agent
+    a = rec["agent"]
     agent = data["agent"]
-    agent.num_nodes = len(a["pos"])
-    agent.pos, agent.heading = f32(a["pos"]), f32(a["heading"])
-    agent.x, agent.x_mask = f32(a["x"]), b(a["x_mask"])
-    agent.y, agent.y_mask = f32(a["y"]), b(a["y_mask"])
-    agent.loss_mask = b(a["loss_mask"])
-    agent.object_type, agent.category = i64(a["object_type"]), i64(a["category"])
-    agent.track_id = [str(t) for t in a["track_id"]]
+    agent.num_nodes = a["pos"].size(0)
+    for key in AGENT_FIELDS:
+        agent[key] = a[key].long() if key in ("object_type", "category") else a[key]
+    agent.track_id = list(a["track_id"])
 
-    ln = dec.lane
+    seg = {k: v.numpy() for k, v in rec["lane_segment"].items()}
+    ln = lane_nodes(seg)
     lane = data["lane"]
     lane.num_nodes = len(ln["pos"])
     lane.pos, lane.heading, lane.x = f32(ln["pos"]), f32(ln["heading"]), f32(ln["x"])
     for key in ("lane_type", "left_mark", "right_mark", "turn", "segment_id"):
-        lane[key] = i64(ln[key])
-    lane.is_intersection = b(ln["is_intersection"])
+        lane[key] = torch.as_tensor(ln[key].astype(np.int64))
+    lane.is_intersection = torch.as_tensor(ln["is_intersection"].astype(bool))
 
-    topo = dec.lane_topology
-    l2l = lane_topology(topo["successor"], topo["left_neighbor"], topo["right_neighbor"],
+    topo = {k: v.numpy().astype(np.int64) for k, v in rec["lane_topology"].items()}
+    l2l = lane_topology(topo["successor"].reshape(-1, 2), topo["left_neighbor"], topo["right_neighbor"],
                         lane.pos, cfg.lane_points - 1, cfg.lane_dilations, lane_heading=lane.heading,
                         neighbor_filter=cfg.lane_neighbor_filter, max_dist=cfg.lane_neighbor_max_dist,
                         max_angle=cfg.lane_neighbor_max_angle)
     data[L2L].edge_index = l2l["edge_index"]
     data[L2L].relation = l2l["relation"]
     return add_radius_edges(data, cfg, method)
+
+
+def build_scene_graph(dec: DecomposedScene, cfg: FFINetConfig, method: str = "cluster") -> HeteroData:
+    """A decomposed scene as a ``HeteroData`` with every edge type (through :func:`scene_record`,
+    so a graph built here equals one read back from the scene cache)."""
+    return graph_from_record(scene_record(dec, cfg), method)

@@ -73,7 +73,9 @@ class LaneGCNConv(MessagePassing):
         edges: no ``[E, C]`` message tensor is made (lane graphs have tens of thousands of edges a scene)."""
         n = x.size(0)
         if adj is not None:
-            agg = torch.sparse.mm(adj, x)
+            # sparse products have no half-precision CPU kernels: this sum runs in float32 under autocast
+            with torch.autocast(x.device.type, enabled=False):
+                agg = torch.sparse.mm(adj, x.float())
         else:
             agg = self.propagate(edge_index, x=x, relation=relation, size=(n, n))
         y = self.center(x) + agg.view(n, -1) @ self.relation_weight
@@ -132,15 +134,25 @@ def relation_adjacency(edge_index: Tensor, relation: Tensor, num_nodes: int, num
     r"""The lane topology as one sparse ``[N * R, N]`` CSR matrix :math:`\mathbf{S}` with
     :math:`\mathbf{S}_{iR + r,\, j}` = the number of ``r``-edges :math:`j \to i`, so that
     ``S @ x`` is :math:`\sum_{j \in \mathcal{N}_r(i)} \mathbf{x}_j` for every node and relation.
-    Built once per forward pass and shared by every :class:`LaneGCNConv` of the model."""
+    Built once per forward pass and shared by every :class:`LaneGCNConv` of the model.
+
+    Edges already sorted by (target, relation, source) with no repeats, as the scene graphs
+    (:func:`~ffinet_pyg.data.graph.lane_topology`) and any batch of them are, give the CSR
+    arrays directly in O(E); other edges are sorted and merged first."""
     import warnings
 
     rows = edge_index[1] * num_relations + relation
+    cols = edge_index[0]
     values = torch.ones(rows.numel(), device=edge_index.device)
+    size = (num_nodes * num_relations, num_nodes)
+    step = rows[1:] - rows[:-1]
     with warnings.catch_warnings():       # torch calls sparse CSR "beta"; the product is long-standing
         warnings.simplefilter("ignore", UserWarning)
-        coo = torch.sparse_coo_tensor(torch.stack([rows, edge_index[0]]), values,
-                                      (num_nodes * num_relations, num_nodes), check_invariants=False).coalesce()
+        if bool(((step > 0) | ((step == 0) & (cols[1:] > cols[:-1]))).all()):
+            crow = torch.zeros(size[0] + 1, dtype=torch.long, device=rows.device)
+            crow[1:] = torch.bincount(rows, minlength=size[0]).cumsum(0)
+            return torch.sparse_csr_tensor(crow, cols, values, size, check_invariants=False)
+        coo = torch.sparse_coo_tensor(torch.stack([rows, cols]), values, size, check_invariants=False).coalesce()
         return coo.to_sparse_csr()
 
 

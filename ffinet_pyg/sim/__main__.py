@@ -13,6 +13,8 @@ import os
 import sys
 from typing import List, Optional
 
+from ..cli import nonnegative_int, positive_int
+
 
 def main(argv: Optional[List[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m ffinet_pyg.sim", description=__doc__,
@@ -20,23 +22,27 @@ def main(argv: Optional[List[str]] = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     gen = sub.add_parser("generate", help="simulate and write Argoverse 2 scenarios")
     gen.add_argument("--out", required=True)
-    gen.add_argument("--train", type=int, default=0)
-    gen.add_argument("--val", type=int, default=0)
-    gen.add_argument("--test", type=int, default=0)
+    gen.add_argument("--train", type=nonnegative_int, default=0)
+    gen.add_argument("--val", type=nonnegative_int, default=0)
+    gen.add_argument("--test", type=nonnegative_int, default=0)
     gen.add_argument("--seed", type=int, default=0)
-    gen.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    gen.add_argument("--per-job", type=int, default=200, help="scenarios cut from one simulation")
+    gen.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1)
+    gen.add_argument("--per-job", type=positive_int, default=200, help="scenarios cut from one simulation")
     gen.add_argument("--no-progress", action="store_true")
+    gen.add_argument("--allow-foreign", action="store_true",
+                     help="write into splits that hold folders this generator did not make (kept, never counted "
+                          "or removed); refused by default")
     args = parser.parse_args(argv)
-    from .generate import generate, report
+    from .generate import GenerateError, generate, report
 
     counts = {"train": args.train, "val": args.val, "test": args.test}
     if not any(counts.values()):
         print("error: nothing to generate (give --train, --val and/or --test)", file=sys.stderr)
         return 2
     try:
-        summary = generate(args.out, counts, args.seed, args.workers, args.per_job, not args.no_progress)
-    except RuntimeError as exc:
+        summary = generate(args.out, counts, args.seed, args.workers, args.per_job, not args.no_progress,
+                           allow_foreign=args.allow_foreign)
+    except (GenerateError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(report(summary))

@@ -7,6 +7,11 @@ simulation time, not start-up). Job ``i`` of a split draws everything from
 workers. Each scenario folder is written under ``OUT/.tmp`` and renamed into
 ``OUT/<split>/<scenario_id>/`` when complete; a job's marker ``OUT/.jobs/<split>-<i>.json`` is
 written last, so a rerun skips finished jobs and redoes only a job that was cut short.
+
+The generator only ever removes what it wrote itself, and only in the splits it was asked for:
+every folder it writes carries a mark (``OWN_MARK``, with the seed), a split holding folders
+without the mark is refused unless ``allow_foreign`` (they are then left alone and not counted),
+and a split given no count is not touched at all.
 """
 
 from __future__ import annotations
@@ -25,6 +30,26 @@ from typing import Dict, List, Tuple
 import numpy as np
 
 SPLITS = ("train", "val", "test")
+#: file written into every scenario folder this generator makes (hidden: av2's loaders and
+#: this package's reader look only for ``scenario_*.parquet`` and ``log_map_archive_*.json``).
+OWN_MARK = ".ffinet-sim"
+
+
+class GenerateError(RuntimeError):
+    """Generation refused before any work (the message says why and what to do)."""
+
+
+def _legacy_owner(out: Path, seed: int) -> bool:
+    """A dataset written before folders were marked: its generation.json, same seed, no marks."""
+    try:
+        info = json.loads((out / "generation.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(info, dict) and info.get("seed") == seed and not info.get("marks")
+
+
+def owned(folder: Path, legacy: bool = False) -> bool:
+    return (folder / OWN_MARK).is_file() or legacy
 
 
 @dataclass
@@ -76,6 +101,7 @@ def run_job(out: str, split: str, job: int, seed: int, count: int) -> JobResult:
             continue
         folder = staging / cut.scenario_id
         folder.mkdir(parents=True, exist_ok=True)
+        (folder / OWN_MARK).write_text(json.dumps({"seed": seed, "split": split, "job": job}) + "\n")
         scenario = to_av2_scenario(cut, tracks, city, observed_only=split == "test")
         serialize_argoverse_scenario_parquet(folder / f"scenario_{cut.scenario_id}.parquet", scenario)
         (folder / f"log_map_archive_{cut.scenario_id}.json").write_text(json.dumps(cut.map_dict))
@@ -106,13 +132,46 @@ def plan(counts: Dict[str, int], per_job: int) -> List[Tuple[str, int, int]]:
 
 
 def generate(out: Path, counts: Dict[str, int], seed: int = 0, workers: int = 1, per_job: int = 200,
-             progress: bool = True) -> Dict:
-    """Generate the splits; returns a summary (also written to ``OUT/generation.json``)."""
+             progress: bool = True, allow_foreign: bool = False) -> Dict:
+    """Generate the splits given a count > 0; returns a summary (also written to
+    ``OUT/generation.json``). Raises :class:`GenerateError` before any work for bad counts, a seed
+    other than the folder's, or a split holding folders it did not write (unless ``allow_foreign``)."""
     from tqdm import tqdm
 
     out = Path(out)
+    for s, n in counts.items():
+        if s not in SPLITS:
+            raise GenerateError(f"unknown split {s!r} (splits: {', '.join(SPLITS)})")
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise GenerateError(f"--{s} must be a whole number >= 0, got {n!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise GenerateError(f"--workers must be at least 1, got {workers!r}")
+    if isinstance(per_job, bool) or not isinstance(per_job, int) or per_job < 1:
+        raise GenerateError(f"--per-job must be at least 1, got {per_job!r}")
+    counts = {s: n for s, n in counts.items() if n > 0}       # a split given no count is never touched
+    if out.exists() and not out.is_dir():
+        raise GenerateError(f"--out {out}: is a file; a folder is expected")
+    legacy = _legacy_owner(out, seed)
+    prior = out / "generation.json"
+    if prior.is_file() and not legacy:
+        try:
+            prior_seed = json.loads(prior.read_text()).get("seed")
+        except (OSError, ValueError, AttributeError):
+            prior_seed = None
+        if prior_seed is not None and prior_seed != seed:
+            raise GenerateError(f"{out} was generated with seed {prior_seed}; resuming it with seed {seed} would "
+                                "mix two datasets: use another --out or the same --seed")
+    for s in counts:
+        split_dir = out / s
+        foreign = sorted(p.name for p in split_dir.iterdir() if p.is_dir() and not owned(p, legacy)) \
+            if split_dir.is_dir() else []
+        if foreign and not allow_foreign:
+            raise GenerateError(f"{split_dir} holds {len(foreign)} folder(s) this generator did not write "
+                                f"(e.g. {foreign[0]}); nothing was changed. Use another --out, or pass "
+                                "--allow-foreign to add generated scenarios beside them (they are kept, "
+                                "never counted and never removed)")
     out.mkdir(parents=True, exist_ok=True)
-    shutil.rmtree(out / ".tmp", ignore_errors=True)        # left by a killed run
+    shutil.rmtree(out / ".tmp", ignore_errors=True)        # left by a killed run (only ever ours)
     jobs = plan(counts, per_job)
     done = lambda s, j: (out / ".jobs" / f"{s}-{j:05d}.json").exists()  # noqa: E731
     todo = [(str(out), s, j, seed, n) for s, j, n in jobs if not done(s, j)]
@@ -121,7 +180,9 @@ def generate(out: Path, counts: Dict[str, int], seed: int = 0, workers: int = 1,
     dropped: Counter = Counter()
     layouts: Counter = Counter()
     written = skipped = jobs_run = 0
-    have = lambda s: len([p for p in (out / s).iterdir() if p.is_dir()]) if (out / s).is_dir() else 0  # noqa: E731
+    def own_folders(s: str) -> List[Path]:
+        return sorted(p for p in (out / s).iterdir() if p.is_dir() and owned(p, legacy)) if (out / s).is_dir() else []
+    have = lambda s: len(own_folders(s))  # noqa: E731
     bar = tqdm(total=sum(counts.values()), initial=sum(min(have(s), n) for s, n in counts.items()),
                desc="simulate + write", unit="scenario", disable=not progress, dynamic_ncols=True)
     pool = None
@@ -153,9 +214,9 @@ def generate(out: Path, counts: Dict[str, int], seed: int = 0, workers: int = 1,
             pool.close()
             pool.join()
     bar.close()
-    for s, n in counts.items():          # a top-up round can overshoot: keep the first n by name
-        if have(s) > n:
-            for extra in sorted(p for p in (out / s).iterdir() if p.is_dir())[n:]:
+    for s, n in counts.items():          # a top-up round can overshoot: keep the first n of ours by name
+        for extra in own_folders(s)[n:]:
+            if owned(extra):             # never a folder without our mark, legacy or not
                 shutil.rmtree(extra)
     seconds = time.perf_counter() - start
     shutil.rmtree(out / ".tmp", ignore_errors=True)
@@ -163,10 +224,12 @@ def generate(out: Path, counts: Dict[str, int], seed: int = 0, workers: int = 1,
                "written": written, "already_there": skipped, "seconds": seconds,
                "scenarios_per_minute": 60.0 * written / seconds if seconds > 0 and jobs_run else None,
                "networks": dict(layouts), "sumo_warnings": dict(warnings.most_common()),
-               "windows_dropped": dict(dropped),
+               "windows_dropped": dict(dropped), "marks": not legacy,
                "splits": {s: len([p for p in (out / s).iterdir() if p.is_dir()]) if (out / s).is_dir() else 0
                           for s in SPLITS}}
-    (out / "generation.json").write_text(json.dumps(summary, indent=2) + "\n")
+    tmp = out / ".generation.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=2) + "\n")
+    os.replace(tmp, out / "generation.json")
     return summary
 
 

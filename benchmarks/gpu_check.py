@@ -1,0 +1,135 @@
+"""CUDA check of the paper's model: forward and backward on a batch of 32 scenes, scenes/s, peak GPU
+memory, and the time split per module. One short call (about a minute after set-up):
+
+    python benchmarks/gpu_check.py --out benchmarks/results/gpu_check.json [--data data/sumo] [--amp off bf16 fp16]
+
+Scenes come from ``--data``/``--split`` (the main job's default data) when it exists, else from
+Argoverse 2-size synthetic scenes written on the spot (so the check needs nothing but the
+package). On a machine without CUDA it says so and exits 0 having done nothing: nothing in this
+package needs a GPU.
+
+Per ``--amp`` mode: one warm-up step, then ``--steps`` timed training steps (forward + loss +
+backward + Adam) of the same batch, CUDA-synchronized; ``torch.cuda.max_memory_allocated``; and a
+forward split by the model's top-level modules with CUDA events around each (forward hooks).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from common import machine, print_table, write_json
+
+import torch  # noqa: E402
+
+from ffinet_pyg import FFINet, FFINetConfig, FFINetLoss  # noqa: E402
+from ffinet_pyg.data import AV2Dataset  # noqa: E402
+from ffinet_pyg.data.synthetic import write_synthetic_scenario  # noqa: E402
+from ffinet_pyg.runtime import Precision  # noqa: E402
+
+
+def scenes(args, cfg):
+    split_dir = Path(args.data) / args.split
+    if split_dir.is_dir() and any(p.is_dir() for p in split_dir.iterdir()):
+        root, split, source = Path(args.data), args.split, f"{split_dir}"
+    else:
+        root, split = Path(tempfile.mkdtemp(prefix="ffinet-gpu-check-")), "train"
+        for i in range(args.batch):
+            write_synthetic_scenario(root / split, f"s{i:03d}", seed=i)
+        source = "synthetic AV2-size scenes"
+    ds = AV2Dataset(root, split, cfg, workers=4, progress=False)
+    from torch_geometric.data import Batch
+    return Batch.from_data_list([ds[i % len(ds)] for i in range(args.batch)]), source
+
+
+def module_split(model, batch, precision) -> dict:
+    """Forward milliseconds per top-level module, from CUDA events (one synchronized forward)."""
+    events, hooks = {}, []
+    for name, mod in model.named_children():
+        def pre(_m, _a, name=name):
+            events.setdefault(name, []).append([torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)])
+            events[name][-1][0].record()
+
+        def post(_m, _a, _o, name=name):
+            events[name][-1][1].record()
+        hooks += [mod.register_forward_pre_hook(pre), mod.register_forward_hook(post)]
+    with torch.no_grad(), precision.autocast():
+        model(batch)
+    torch.cuda.synchronize()
+    for h in hooks:
+        h.remove()
+    return {name: sum(a.elapsed_time(b) for a, b in ev) for name, ev in events.items()}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", default="benchmarks/results/gpu_check.json")
+    parser.add_argument("--data", default="data/sumo")
+    parser.add_argument("--split", default="val")
+    parser.add_argument("--batch", type=int, default=32)
+    parser.add_argument("--steps", type=int, default=10)
+    parser.add_argument("--amp", nargs="+", default=["off", "bf16", "fp16"], choices=["off", "bf16", "fp16"])
+    args = parser.parse_args()
+    if not torch.cuda.is_available():
+        print("gpu_check: no CUDA device here (torch.cuda.is_available() is False); nothing measured")
+        return 0
+    device = torch.device("cuda")
+    cfg = FFINetConfig(batch_size=args.batch)
+    batch, source = scenes(args, cfg)
+    batch = batch.to(device)
+    results = []
+    for amp in args.amp:
+        torch.manual_seed(0)
+        model = FFINet(cfg).to(device)
+        loss_fn = FFINetLoss(cfg)
+        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+        precision = Precision(amp, device)
+
+        def step():
+            with precision.autocast():
+                out = model(batch)
+            loss = loss_fn(out.float(), batch)["total"]
+            opt.zero_grad(set_to_none=True)
+            precision.scaler.scale(loss).backward()
+            precision.scaler.step(opt)
+            precision.scaler.update()
+            return loss
+        torch.cuda.reset_peak_memory_stats()
+        loss = step()                                   # warm-up (allocator, cuDNN / cuSPARSE plans)
+        torch.cuda.synchronize()
+        start = time.perf_counter()
+        for _ in range(args.steps):
+            loss = step()
+        torch.cuda.synchronize()
+        seconds = (time.perf_counter() - start) / args.steps
+        model.eval()
+        with torch.no_grad(), precision.autocast():
+            torch.cuda.synchronize()
+            t = time.perf_counter()
+            model(batch)
+            torch.cuda.synchronize()
+            forward_ms = 1e3 * (time.perf_counter() - t)
+        split = module_split(model, batch, precision)
+        results.append({"amp": precision.amp, "step_s": seconds, "scenes_per_s": args.batch / seconds,
+                        "forward_ms": forward_ms, "loss": float(loss),
+                        "peak_gpu_mib": torch.cuda.max_memory_allocated() / 2 ** 20, "module_ms": split})
+        print(f"amp={amp}: {args.batch / seconds:.1f} scenes/s, peak {results[-1]['peak_gpu_mib']:.0f} MiB", flush=True)
+    print_table(f"Paper model on {torch.cuda.get_device_name()}: batch of {args.batch} ({source}), "
+                f"{batch['agent'].num_nodes} agents, {batch['lane'].num_nodes} lane nodes",
+                ["amp", "train scenes/s", "s/step", "forward ms (eval)", "peak GPU MiB", "final loss"],
+                [[r["amp"], r["scenes_per_s"], r["step_s"], r["forward_ms"], r["peak_gpu_mib"], r["loss"]]
+                 for r in results])
+    names = list(results[0]["module_ms"])
+    print_table("Forward time per module (ms, CUDA events)", ["module"] + [r["amp"] for r in results],
+                [[n] + [r["module_ms"].get(n, 0.0) for r in results] for n in names])
+    write_json(args.out, {"machine": machine(), "device": torch.cuda.get_device_name(), "source": source,
+                          "batch": args.batch, "agents": batch["agent"].num_nodes,
+                          "lane_nodes": batch["lane"].num_nodes, "results": results})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
