@@ -1,4 +1,5 @@
-"""What the commands share: device choice, torchrun process groups, datasets and loaders."""
+"""What the commands share: device choice, torchrun process groups, datasets and loaders, mixed
+precision and compilation, CPU threads, and output-path checks."""
 
 from __future__ import annotations
 

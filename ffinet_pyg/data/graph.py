@@ -16,9 +16,12 @@ Edges point from source to target (PyG's ``flow="source_to_target"``). Radius
 edges carry ``rel_pos`` (:math:`\\Delta p`, source position in the target's
 frame) and ``rel_heading`` (:math:`\\Delta\\theta`).
 
-Radius and nearest edges can be built per scene (preprocessing, the default) or
-for a whole batch at once (:func:`add_radius_edges` on a ``Batch``, with batch
-vectors so no edge crosses scenes); ``benchmarks/graph_build.py`` measures both.
+The scene cache keeps a compact :func:`scene_record` (no edges, no lane nodes);
+:func:`graph_from_record` rebuilds the whole graph each time a scene is loaded (in
+the DataLoader's workers), and :func:`build_scene_graph` goes through the same two
+steps, so both paths give identical graphs. Radius and nearest edges can also be
+rebuilt for a whole batch at once (:func:`add_radius_edges` on a ``Batch``, with
+batch vectors so no edge crosses scenes); ``benchmarks/graph_build.py`` measures both.
 """
 
 from __future__ import annotations
