@@ -49,9 +49,9 @@ def evaluate_model(model: torch.nn.Module, loader, device: torch.device, progres
         with precision.autocast() if precision is not None else contextlib.nullcontext():
             out = model(batch)
         out = out.float()
-        metrics.update(out.traj.float(), out.prob.float(), batch)
+        metrics.update(out.traj, out.prob, batch)
         if breakdown is not None:
-            breakdown.update(out.traj.float(), out.prob.float(), batch)
+            breakdown.update(out.traj, out.prob, batch)
     return metrics.compute()
 
 

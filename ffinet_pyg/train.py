@@ -368,11 +368,6 @@ def main(argv: Optional[List[str]] = None) -> int:
     except (TrainingStopped, SceneError) as exc:
         print(f"training stopped: {exc}", file=sys.stderr)
         return 1
-    except RuntimeError as exc:   # a DataLoader worker re-raises a SceneError as text
-        if "corrupt cached scene" in str(exc) or "cached scene not found" in str(exc):
-            print(f"training stopped: {str(exc).strip().splitlines()[-1]}", file=sys.stderr)
-            return 1
-        raise
     finally:   # also when the trainer failed half-way through being built
         (trainer.dist if trainer is not None else Distributed.from_env()).close()
     return 0
