@@ -11,7 +11,7 @@ tables (the full model, "w/o current fusion" = "fusion: none") is trained once p
 Tables: ``V`` components (baseline = no current fusion, no future feedback, no global fusion),
 ``VI`` data decomposition, ``VII`` current fusion variants, ``VIII`` future feedback parts,
 ``ext`` the paper-faithful model against this package's defaults (issue 8), one departure at a time.
-``--data`` reuses a generated root (for example the main job's ``data/sumo``) instead of generating one.
+``--data`` reuses a generated root (for example the main job's ``data/sumo-v2``) instead of generating one.
 """
 
 from __future__ import annotations

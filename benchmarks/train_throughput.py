@@ -2,7 +2,7 @@
 and what the scene cache costs on disk.
 
     python benchmarks/train_throughput.py --out benchmarks/results/train_throughput.json
-        [--data data/sumo] [--split val] [--scenes 128] [--configs cpu paper] [--amp off bf16]
+        [--data data/sumo-v2] [--split val] [--scenes 128] [--configs cpu paper] [--amp off bf16]
         [--workers 0 1] [--steps 8]
 
 For each config (``cpu``: the main job's preset, hidden 32 and 5-point lanes; ``paper``: the
@@ -16,6 +16,9 @@ is its own) trains on the first ``--scenes`` scenes of the split and reports:
 * ``load ms/scene``: reading one cached scene and rebuilding its graph, in the main process;
 * forward latency at batch 1 (eval, no grad), median over 10 scenes;
 * peak RSS, and the cache's bytes per scene.
+
+``--malloc keep`` (default) runs each child under the allocator setting the commands use
+(glibc keeps freed memory; README "Memory"), ``--malloc system`` under malloc's defaults.
 
 It only uses the package's public interfaces, so the same file measures another checkout:
 ``PYTHONPATH=/path/to/old/checkout python benchmarks/train_throughput.py ...`` (how the README's
@@ -60,6 +63,15 @@ def prepare_root(data: Path, split: str, scenes: int) -> Path:
     for p in src:
         (root / split / p.name).symlink_to(p.resolve())
     return root
+
+
+def keep_freed_memory() -> None:
+    """The allocator setting of ``ffinet_pyg.runtime.keep_freed_memory``, set directly (glibc)."""
+    import ctypes
+
+    libc = ctypes.CDLL("libc.so.6")
+    libc.mallopt(-4, 0)              # M_MMAP_MAX: no mmap for large blocks
+    libc.mallopt(-1, 2 ** 31 - 1)    # M_TRIM_THRESHOLD: never give the heap top back
 
 
 def one_run(root: Path, cache: Path, split: str, name: str, amp: str, workers: int, steps: int) -> dict:
@@ -137,7 +149,7 @@ def one_run(root: Path, cache: Path, split: str, name: str, amp: str, workers: i
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default="benchmarks/results/train_throughput.json")
-    parser.add_argument("--data", default="data/sumo", help="a generated data root (the main job's default)")
+    parser.add_argument("--data", default="data/sumo-v2", help="a generated data root (the main job's default)")
     parser.add_argument("--split", default="val")
     parser.add_argument("--scenes", type=int, default=128)
     parser.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
@@ -145,9 +157,15 @@ def main() -> None:
     parser.add_argument("--workers", type=int, nargs="+", default=[0, 1], help="DataLoader worker processes")
     parser.add_argument("--steps", type=int, default=8, help="timed training steps per run")
     parser.add_argument("--label", default="", help="a name for this checkout in the table and the JSON")
+    parser.add_argument("--malloc", choices=["keep", "system"], default="keep",
+                        help="keep: glibc keeps freed memory (what train / evaluate / predict set, "
+                             "ffinet_pyg.runtime.keep_freed_memory; applied here directly, so an old checkout "
+                             "runs under it too); system: malloc's defaults")
     parser.add_argument("--single", nargs=5, default=None, help=argparse.SUPPRESS)   # root cache config amp workers
     args = parser.parse_args()
     if args.single is not None:
+        if args.malloc == "keep":
+            keep_freed_memory()
         root, cache, name, amp, workers = args.single
         print(json.dumps(one_run(Path(root), Path(cache), args.split, name, amp, int(workers), args.steps)))
         return
@@ -161,6 +179,7 @@ def main() -> None:
         for amp in args.amp:
             for workers in args.workers:
                 res = subprocess.run([sys.executable, __file__, "--split", args.split, "--steps", str(args.steps),
+                                      "--malloc", args.malloc,
                                       "--single", str(root), str(cache), name, amp, str(workers)],
                                      capture_output=True, text=True)
                 if res.returncode != 0:
@@ -172,10 +191,11 @@ def main() -> None:
              f"{100 * r['share']['forward']:.1f}%", f"{100 * r['share']['backward']:.1f}%", r["load_ms_per_scene"],
              r["latency_ms_batch1"], r["peak_rss_mib"], r["cache_bytes_per_scene"] / 1e3] for r in results]
     print_table(f"Training on {args.scenes} scenes of {args.data}/{args.split}, batch 16, {torch.get_num_threads()} "
-                f"threads{' (' + args.label + ')' if args.label else ''}",
+                f"threads, malloc {args.malloc}{' (' + args.label + ')' if args.label else ''}",
                 ["config", "amp", "workers", "scenes/s", "data", "forward", "backward+step", "load ms/scene",
                  "latency ms (batch 1)", "peak RSS MiB", "cache KB/scene"], rows)
-    write_json(args.out, {"machine": machine(), "label": args.label, "data": args.data, "split": args.split,
+    write_json(args.out, {"machine": machine(), "label": args.label, "malloc": args.malloc, "data": args.data,
+                          "split": args.split,
                           "scenes": args.scenes, "results": results})
 
 

@@ -8,7 +8,7 @@ import math
 import typing
 from typing import Optional
 
-from .config import PAPER_FAITHFUL, FFINetConfig
+from .config import MODE_RANKINGS, PAPER_FAITHFUL, FFINetConfig
 
 
 def _parse_bool(text: str) -> bool:
@@ -93,3 +93,6 @@ def add_inference_args(parser: argparse.ArgumentParser, split: str, out_help: st
     parser.add_argument("--out", required=True, help=out_help)
     parser.add_argument("--cache", default=None, help="scene cache root (default: see AV2Dataset)")
     parser.add_argument("--device", default=None, help="cpu, cuda, ... (default: CUDA when present)")
+    parser.add_argument("--mode-ranking", choices=MODE_RANKINGS, default=None,
+                        help="which mode ranks first: the most probable (the paper) or the one of least expected "
+                             "endpoint error under the predicted mixture (default: the checkpoint's config)")

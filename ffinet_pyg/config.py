@@ -155,6 +155,12 @@ class FFINetConfig:
     #: regressed in the one mode index k* of lowest mean endpoint error, so that mode k of
     #: every agent forms a consistent world k (paper: 0, per-agent WTA only).
     joint_weight: float = 0.0
+    #: which mode ranks first at inference (the scores are untouched in training):
+    #: "probability" (paper: the argmax of the scores) or "min_risk" (the mode of least
+    #: expected endpoint error under the predicted mixture takes the top score, by a swap;
+    #: ``modules/predictor.py``). A decoding choice: evaluate / predict / visualize take
+    #: ``--mode-ranking`` for any checkpoint.
+    mode_ranking: str = "min_risk"
 
     # --- training (paper IV-A, LaneGCN's schedule)
     epochs: int = 40
@@ -185,6 +191,8 @@ class FFINetConfig:
         need(self.current_fusion in ("nearest", "neighbors", "none"),
              f"current_fusion must be nearest, neighbors or none, got {self.current_fusion!r}")
         need(self.norm in ("layer", "group", "batch"), f"norm must be layer, group or batch, got {self.norm!r}")
+        need(self.mode_ranking in MODE_RANKINGS,
+             f"mode_ranking must be one of {MODE_RANKINGS}, got {self.mode_ranking!r}")
         need(self.cls_loss in CLS_LOSSES, f"cls_loss must be one of {CLS_LOSSES}, got {self.cls_loss!r}")
         for name in ("position_scale", "rel_pos_scale", "endpoint_scale", "lane_neighbor_max_dist",
                      "cls_temperature", "radius_a2l", "radius_l2a", "radius_a2a", "lr"):
@@ -276,6 +284,10 @@ SCENE_FIELDS: Tuple[str, ...] = (
 CACHE_FORMAT = 2
 
 CLS_LOSSES = ("max_margin", "cross_entropy", "soft_cross_entropy")
+MODE_RANKINGS = ("probability", "min_risk")
+#: Fields that change only how a trained model's output is decoded, not its weights: a
+#: checkpoint may be run with other values of these (``--mode-ranking``).
+DECODE_FIELDS = ("mode_ranking",)
 
 #: The paper's own reading of every field whose default departs from it (issue 8 measured
 #: each departure; README "Forecast quality" gives the figures). ``--paper-faithful`` on
@@ -284,6 +296,7 @@ PAPER_FAITHFUL: Dict[str, Any] = dict(
     position_scale=1.0, rel_pos_scale=1.0, endpoint_scale=1.0, interaction_residual=False,
     predictor_input_norm=False,
     lane_relative=False, use_object_type=False, cls_loss="max_margin", joint_weight=0.0,
+    mode_ranking="probability",
 )
 
 #: What a checkpoint written before these fields existed was trained with.

@@ -11,6 +11,7 @@ writes JSON: the metrics at the top level, the reference under ``"baseline"``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -23,7 +24,7 @@ import torch
 from .baselines import ConstantVelocity
 from .checkpoint import CheckpointError, config_differences, load_checkpoint, load_model_state
 from .cli import add_config_args, config_from_args, given_config_fields, nonnegative_int, positive_int
-from .config import FFINetConfig
+from .config import DECODE_FIELDS, FFINetConfig
 from .data.dataset import atomic_write_text
 from .data.errors import SceneError
 from .metrics import ForecastMetrics, GroupBreakdown, format_breakdown
@@ -56,16 +57,22 @@ def evaluate_model(model: torch.nn.Module, loader, device: torch.device, progres
 
 
 def model_from_checkpoint(path: str, device: torch.device, expected: Optional[FFINetConfig] = None,
-                          fields=None):
-    """(model, config, state) from a checkpoint; ``expected`` must agree on ``fields``."""
+                          fields=None, mode_ranking: Optional[str] = None):
+    """(model, config, state) from a checkpoint; ``expected`` must agree on ``fields``, except
+    the decoding fields (:data:`DECODE_FIELDS`), which it sets; so does ``mode_ranking``."""
     state = load_checkpoint(path, map_location=device)
     cfg = state["config"]
     if expected is not None:
-        diff = config_differences(cfg, expected, sorted(fields) if fields is not None else None)
+        names = set(fields) if fields is not None else set(cfg.to_dict())
+        decode = {k: getattr(expected, k) for k in names & set(DECODE_FIELDS)}
+        cfg = dataclasses.replace(cfg, **decode) if decode else cfg
+        diff = config_differences(cfg, expected, sorted(names - set(DECODE_FIELDS)))
         if diff:
             detail = ", ".join(f"{k}: checkpoint {a!r} vs given {b!r}" for k, (a, b) in sorted(diff.items()))
             raise CheckpointError(f"{path}: was trained with another config ({detail}); "
                                   "leave out --config / overrides to use the checkpoint's own")
+    if mode_ranking is not None:
+        cfg = dataclasses.replace(cfg, mode_ranking=mode_ranking)
     model = FFINet(cfg).to(device)
     load_model_state(model, state, path)
     model.eval()

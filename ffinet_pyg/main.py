@@ -1,7 +1,7 @@
 """The main job: ``python -m ffinet_pyg.main [ROOT]``.
 
 With no ROOT it works on the embedded default data: SUMO-simulated traffic written as Argoverse 2
-scenarios under ``data/sumo`` (generated on first use: 3,000 training and 300 validation
+scenarios under ``data/sumo-v2`` (generated on first use: 3,000 training and 300 validation
 scenarios, seed 0, a few minutes). It then preprocesses the scenes, trains FFINet with a
 CPU-sized config for a bounded time (``--minutes``, default 14), evaluates it on the held-out
 validation scenarios against the constant-velocity baseline, and writes into ``--out``
@@ -25,13 +25,17 @@ from pathlib import Path
 from typing import List, Optional
 
 from .cli import nonnegative_int, positive_float, positive_int
+from .sim.scenarios import GENERATOR_VERSION
 
 #: CPU-sized model for the bounded main job: the paper's architecture, narrower and with
-#: coarser lane nodes (5 centerline points a segment), trained for three epochs, the last at
-#: the decayed learning rate (the paper's step schedule, shortened). On 2 cores an epoch of
-#: the default data takes about 4.4 minutes with its validation, so three fit the 14-minute budget.
-CPU_PRESET = dict(hidden=32, lane_points=5, batch_size=16, epochs=3, lr_decay_epoch=2)
-DEFAULT_DATA = Path("data/sumo")
+#: coarser lane nodes (5 centerline points a segment). The budget decides how many of the six
+#: epochs run, and the last that fits runs at the decayed learning rate (the paper's step
+#: schedule, shortened; ``train --time-limit``). On 2 cores an epoch of the default data takes
+#: about 3 minutes with its validation, so four fit the 14-minute budget.
+CPU_PRESET = dict(hidden=32, lane_points=5, batch_size=16, epochs=6, lr_decay_epoch=5)
+#: versioned with the generator (``sim.scenarios.GENERATOR_VERSION``): data of an older generator
+#: under another name is left as it is, never mixed in or overwritten
+DEFAULT_DATA = Path(f"data/sumo-v{GENERATOR_VERSION}")
 DEFAULT_COUNTS = {"train": 3000, "val": 300}
 #: metrics reported as FFINet / constant velocity after the main job.
 RATIO_KEYS = ("minFDE_k6", "brier_minFDE_k6", "minFDE_k1", "avgMinFDE", "avgMinADE", "actorCR")
@@ -53,7 +57,7 @@ def ensure_default_data(root: Path, counts, seed: int, workers: int) -> None:
 def main(argv: Optional[List[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m ffinet_pyg.main", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("root", nargs="?", default=None, help="dataset root (default: generate data/sumo)")
+    parser.add_argument("root", nargs="?", default=None, help=f"dataset root (default: generate {DEFAULT_DATA})")
     parser.add_argument("--out", default="runs/main")
     parser.add_argument("--minutes", type=positive_float, default=14.0, help="training time budget")
     parser.add_argument("--preset", choices=["cpu", "paper"], default=None)

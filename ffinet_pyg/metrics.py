@@ -246,7 +246,7 @@ def format_breakdown(rows: Dict[str, Dict[str, Dict[str, float]]]) -> str:
     order = [g for g in next(iter(rows.values())) if g != "cls_pairs"]
     width = max(len(m) for m in methods) + 2
     gw = max(len(g) for g in order) + 2
-    lines = ["Per agent group (every agent with a future; top-1 acc: the most probable mode is the best one)",
+    lines = ["Per agent group (every agent with a future; top-1 acc: the first-ranked mode is the best one)",
              f"{'group':<{gw}}{'method':<{width}}" + "".join(f"{label:>13}" for _, label, _ in cols)]
     for g in order:
         for m in methods:

@@ -32,14 +32,17 @@ from .modules.current_fusion import CurrentFusion
 from .modules.encoders import LaneVectorEncoder, TrajectoryEncoder
 from .modules.future_feedback import FutureFeedback
 from .modules.interaction import GlobalFusion, ObservationInteraction
-from .modules.predictor import MultiModalPredictor
-from .nn.lane_gcn import LaneGCNConv, lane_edge_attr, relation_adjacency
+from .modules.predictor import MultiModalPredictor, rank_min_risk
+from .nn.lane_gcn import LaneAdjacency, LaneGCNConv, lane_edge_attr
 from .nn.mlp import MLP1
 
 
 @dataclass
 class FFINetOutput:
-    """Predictions for every agent of a batch, in the agent frame."""
+    """Predictions for every agent of a batch, in the agent frame.
+
+    In eval mode the scores are ranked by ``config.mode_ranking`` (``"min_risk"``: the mode of
+    least expected endpoint error holds the top score); in training they are the predictor's own."""
 
     traj: Tensor                  # [N, K, T_p, 2]
     logits: Tensor                # [N, K] mode scores
@@ -109,7 +112,7 @@ class FFINet(nn.Module):
             e_v = e_v + self.object_type(agent.object_type)
         l2l = data[L2L]
         # the lane topology as one sparse [N_lane * R, N_lane] matrix, shared by every LaneGCN layer
-        adj = relation_adjacency(l2l.edge_index, l2l.relation, lane.num_nodes, cfg.num_lane_relations)
+        adj = LaneAdjacency.build(l2l.edge_index, l2l.relation, lane.num_nodes, cfg.num_lane_relations)
         l2l_sum = None                                                                 # Σ_ζ [Δp_ξζ, θ_ξζ] per relation
         if cfg.lane_relative and cfg.use_relative:
             attr = lane_edge_attr(lane.pos, lane.heading, l2l.edge_index, cfg.rel_pos_scale)
@@ -132,6 +135,8 @@ class FFINet(nn.Module):
         if cfg.use_global_fusion:
             g_agent, _ = self.global_fusion(f_agent, o_lane, data, **lane_graph)      # g_i
         traj, logits = self.predictor(g_agent)
+        if not self.training and cfg.mode_ranking == "min_risk":
+            logits = rank_min_risk(traj, logits)                                       # decoding only
         return FFINetOutput(traj, logits, init)
 
     def num_parameters(self) -> int:

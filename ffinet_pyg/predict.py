@@ -96,7 +96,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     try:
         device = pick_device(args.device)
         check_output_dir(args.out)
-        model, cfg, _ = model_from_checkpoint(args.checkpoint, device)
+        model, cfg, _ = model_from_checkpoint(args.checkpoint, device, mode_ranking=args.mode_ranking)
         precision = Precision(args.amp, device)
         model = maybe_compile(model, args.compile)
         if cfg.num_future_steps != 60 or cfg.num_modes != 6:

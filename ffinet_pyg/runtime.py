@@ -4,6 +4,7 @@ precision and compilation, CPU threads, and output-path checks."""
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
@@ -237,8 +238,9 @@ def configure_threads(requested: Optional[int] = None, processes: int = 1, quiet
     processes that are ready to run when it starts and uses only the remaining cores (at least
     one), saying so. A quiet machine gets every core, with the default (fastest) wait policy.
     ``processes`` (a torchrun job's processes on this machine) share the free cores. A set
-    ``OMP_NUM_THREADS`` is left as it is.
+    ``OMP_NUM_THREADS`` is left as it is. It also calls :func:`keep_freed_memory`.
     """
+    keep_freed_memory()
     if requested is not None:
         if requested < 1:
             raise UserError(f"--threads must be at least 1, got {requested}")
@@ -258,6 +260,39 @@ def configure_threads(requested: Optional[int] = None, processes: int = 1, quiet
               "(spin-waiting threads on shared cores run several times slower; --threads N overrides)", flush=True)
     torch.set_num_threads(threads)
     return threads
+
+
+#: glibc mallopt parameters (malloc.h)
+_M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4
+
+
+def keep_freed_memory() -> bool:
+    """Ask glibc's malloc to keep freed memory for reuse instead of giving it back to the system.
+
+    By default every allocation above 32 MiB is a fresh ``mmap`` and goes back to the system when
+    freed, so each large CPU tensor of a step (a LaneGCN layer's ``[N R, C]`` sums are ~40 MB at
+    batch 16) is page-faulted in again, one 4 KiB page at a time: zeroing 40 MB took 10.6 ms here
+    instead of 0.9 ms, and a CPU-preset training step was ~15 % slower (README "Memory"). Once
+    called, freed blocks stay in the process and the resident size stays near its peak (+16 % peak
+    RSS measured at the CPU preset). Calling it again does nothing; ``FFINET_MALLOC=system``
+    leaves malloc alone. Returns whether the setting took effect (glibc only; elsewhere: False)."""
+    global _MALLOC_SET
+    if _MALLOC_SET is not None:
+        return _MALLOC_SET
+    _MALLOC_SET = False
+    if os.environ.get("FFINET_MALLOC", "").lower() == "system" or not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        _MALLOC_SET = bool(libc.mallopt(_M_MMAP_MAX, 0)) and bool(libc.mallopt(_M_TRIM_THRESHOLD, 2 ** 31 - 1))
+    except (OSError, AttributeError):
+        pass
+    return _MALLOC_SET
+
+
+_MALLOC_SET: Optional[bool] = None
 
 
 def add_threads_arg(parser) -> None:

@@ -28,7 +28,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Tuple
 
 import torch
 from torch.nn.parallel import DistributedDataParallel
@@ -53,6 +53,16 @@ SELECT_METRIC = "val_brier_minFDE_k6"
 
 class TrainingStopped(RuntimeError):
     """Training cannot go on (the message says why); the last good checkpoint is kept."""
+
+
+def budget_plan(time_limit: Optional[float], elapsed: float, epoch_seconds: List[float]) -> Tuple[bool, bool]:
+    """``(stop, last)`` before an epoch under a time budget, judged by the longest epoch so far:
+    stop when it would end past ``time_limit``; ``last`` when it fits but the one after would not
+    (that epoch then runs at the decayed learning rate). Nothing is judged before a first epoch."""
+    if not time_limit or not epoch_seconds:
+        return False, False
+    longest = max(epoch_seconds)
+    return elapsed + longest > time_limit, elapsed + 2 * longest > time_limit
 
 
 def learning_rate(cfg: FFINetConfig, epoch: int) -> float:
@@ -157,13 +167,14 @@ class Trainer:
                            if self.val_set is not None else None)
 
     # ---------------------------------------------------------------- training
-    def _train_epoch(self, epoch: int) -> Dict[str, float]:
+    def _train_epoch(self, epoch: int, lr: float) -> Dict[str, float]:
         from tqdm import tqdm
 
         self.net.train()
         self.train_loader.sampler.set_epoch(epoch)
+        self.lr = lr
         for group in self.optimizer.param_groups:
-            group["lr"] = learning_rate(self.cfg, epoch)
+            group["lr"] = lr
         totals = {k: 0.0 for k in LOSS_KEYS}
         batches, scenes, start = 0, 0, time.perf_counter()
         bar = tqdm(self.train_loader, desc=f"epoch {epoch + 1}/{self.cfg.epochs}", unit="batch",
@@ -208,7 +219,7 @@ class Trainer:
             w = csv.writer(f)
             if new:
                 w.writerow(["epoch", "step", "scenes", "lr", *LOSS_KEYS])
-            w.writerow([epoch + 1, self.step, scenes, learning_rate(self.cfg, epoch),
+            w.writerow([epoch + 1, self.step, scenes, self.lr,
                         *[f"{values[k]:.8g}" for k in LOSS_KEYS]])
 
     def _drop_steps_after(self, step: int) -> None:
@@ -257,18 +268,27 @@ class Trainer:
         run_start = time.perf_counter()
         stopped_early = False
         epoch_seconds: List[float] = []
+        budget_decayed = False
         for epoch in range(self.start_epoch, self.cfg.epochs):
             elapsed = time.perf_counter() - run_start
-            stop = bool(self.args.time_limit and epoch_seconds and elapsed + max(epoch_seconds) > self.args.time_limit)
+            stop, last_fit = budget_plan(self.args.time_limit, elapsed, epoch_seconds)
             if self.dist.all_sum(torch.tensor(int(stop), device=self.device)).item():   # all ranks agree
                 stopped_early = True
                 if self.dist.is_main:
                     print(f"time limit of {self.args.time_limit:.0f} s: another epoch would pass it; "
                           f"stopping after epoch {epoch}")
                 break
+            lr = self.cfg.lr_decayed if budget_decayed else learning_rate(self.cfg, epoch)
+            # a budget that cuts the schedule short keeps its decayed last epoch
+            last_fit = last_fit and lr != self.cfg.lr_decayed and epoch + 1 < self.cfg.epochs
+            if self.dist.all_sum(torch.tensor(int(last_fit), device=self.device)).item():
+                lr, budget_decayed = self.cfg.lr_decayed, True
+                if self.dist.is_main:
+                    print(f"time limit of {self.args.time_limit:.0f} s: epoch {epoch + 1} is the last that fits; "
+                          f"it runs at the decayed learning rate {lr:g}")
             epoch_start = time.perf_counter()
-            row = {"epoch": epoch + 1, "step": 0, "lr": learning_rate(self.cfg, epoch)}
-            row.update(self._train_epoch(epoch))
+            row = {"epoch": epoch + 1, "step": 0, "lr": lr}
+            row.update(self._train_epoch(epoch, lr))
             row["step"] = self.step
             if self.dist.is_main:
                 row.update(self._validate())
@@ -349,7 +369,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--device", default=None, help="cpu, cuda, ... (default: CUDA when present)")
     parser.add_argument("--no-progress", action="store_true")
     parser.add_argument("--time-limit", type=positive_float, default=None,
-                        help="seconds: start no new epoch after this (the schedule is not rescaled)")
+                        help="seconds: start no epoch that would end after this (judged by the longest epoch so far); "
+                             "the last epoch that fits runs at the decayed learning rate")
     add_speed_args(parser)
     add_threads_arg(parser)
     add_config_args(parser)

@@ -125,7 +125,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     try:
         device = pick_device(args.device)
         check_output_dir(args.out)
-        model, cfg, _ = model_from_checkpoint(args.checkpoint, device)
+        model, cfg, _ = model_from_checkpoint(args.checkpoint, device, mode_ranking=args.mode_ranking)
         ds = open_split(args.data_root, args.split, cfg, args.cache)
         ids = args.scenario or ds.scenario_ids[:args.num]
         paths = visualize(model, ds, ids, Path(args.out), device)

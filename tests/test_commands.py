@@ -74,6 +74,13 @@ def test_train_evaluate_predict_visualize(data_root, tmp_path):
     assert all(np.isfinite(metrics[k]) for k in keys) and metrics["num_scenarios"] == 3
     assert set(keys) <= set(metrics["baseline"])
     assert metrics["minFDE_k6"] <= metrics["minFDE_k1"]
+    # the mode ranking is a decoding choice: any checkpoint runs with either, the K = 6 set unchanged
+    res = run_module("ffinet_pyg.evaluate", "--data-root", data_root, "--split", "val", "--checkpoint",
+                     run / "best.pt", "--out", tmp_path / "plain.json", "--mode-ranking", "probability")
+    assert res.returncode == 0, res.stderr
+    plain = json.loads((tmp_path / "plain.json").read_text())
+    assert metrics["config"]["mode_ranking"] == "min_risk" and plain["config"]["mode_ranking"] == "probability"
+    assert abs(plain["minFDE_k6"] - metrics["minFDE_k6"]) < 1e-5
 
     sub = tmp_path / "sub"
     res = run_module("ffinet_pyg.predict", "--data-root", data_root, "--split", "val",

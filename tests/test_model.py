@@ -273,3 +273,42 @@ def test_model_fits_one_small_scene(synthetic_graphs):
         if first is None:
             first = loss.item()
     assert loss.item() < first / 10, (first, loss.item())
+
+
+def test_min_risk_ranking_against_brute_force():
+    """The mode ranked first has the least expected endpoint distance to the mixture (a loop over
+    agents and mode pairs); each agent keeps its own set of probabilities and its trajectories."""
+    from ffinet_pyg.modules.predictor import rank_min_risk
+
+    g = torch.Generator().manual_seed(0)
+    traj = torch.randn(40, 6, 5, 2, generator=g).cumsum(2) * 5
+    logits = torch.randn(40, 6, generator=g) * 2
+    ranked = rank_min_risk(traj, logits)
+    prob = torch.softmax(logits, -1)
+    for i in range(40):
+        risk = [sum(float(prob[i, j]) * float((traj[i, k, -1] - traj[i, j, -1]).norm()) for j in range(6))
+                for k in range(6)]
+        best, top = int(np.argmin(risk)), int(logits[i].argmax())
+        assert int(ranked[i].argmax()) == best
+        expected = logits[i].clone()
+        expected[best], expected[top] = logits[i, top], logits[i, best]
+        torch.testing.assert_close(ranked[i], expected)
+
+
+def test_mode_ranking_applies_in_eval_only(real_graph):
+    """Training sees the predictor's own scores; eval ranks them (min_risk) or not (probability)."""
+    torch.manual_seed(0)
+    model = FFINet(SMALL)
+    batch = batch_of([real_graph])
+    with torch.no_grad():
+        raw = model(batch)
+        model.eval()
+        ranked = model(batch)
+        model.config = dataclasses.replace(SMALL, mode_ranking="probability")
+        plain = model(batch)
+    torch.testing.assert_close(plain.traj, ranked.traj)
+    torch.testing.assert_close(plain.logits.sort(-1).values, ranked.logits.sort(-1).values)
+    from ffinet_pyg.modules.predictor import rank_min_risk
+    torch.testing.assert_close(ranked.logits, rank_min_risk(plain.traj, plain.logits))
+    assert raw.logits.shape == plain.logits.shape
+    assert FFINetConfig.paper_faithful().mode_ranking == "probability"

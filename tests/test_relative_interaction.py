@@ -126,6 +126,37 @@ def test_lane_gcn_with_edge_terms_equals_dense_reference():
     torch.testing.assert_close(xs.grad, xe.grad, atol=1e-5, rtol=1e-5)
 
 
+def test_lane_adjacency_orders_and_gradients_against_dense():
+    """Both orders of LaneAdjacency.relation_product (with gradients: (S x) W; without: B (x W_cat))
+    equal the dense per-relation sum, and its gradients (through the shared transpose) equal the
+    dense reference's, for x and for the relation weights."""
+    from ffinet_pyg.nn import LaneAdjacency
+
+    torch.manual_seed(1)
+    n, c, out, r = 13, 5, 7, 4
+    pairs = torch.unique(torch.stack([torch.randint(0, n, (70,)), torch.randint(0, n, (70,)),
+                                      torch.randint(0, r, (70,))]), dim=1)
+    src, dst, rel = pairs
+    adj = LaneAdjacency.build(torch.stack([src, dst]), rel, n, r)
+    A = torch.zeros(r, n, n)
+    A.index_put_((rel, dst, src), torch.ones(src.numel()), accumulate=True)   # A[r, i, j]: r-edges j -> i
+    x = torch.randn(n, c, dtype=torch.float32)
+    w = torch.randn(r * c, out)
+    xd, wd = x.clone().requires_grad_(), w.clone().requires_grad_()
+    dense = sum(A[k] @ xd @ wd[k * c:(k + 1) * c] for k in range(r))
+    xs, ws = x.clone().requires_grad_(), w.clone().requires_grad_()
+    fast = adj.relation_product(xs, ws)
+    torch.testing.assert_close(fast, dense, atol=1e-5, rtol=1e-5)
+    with torch.no_grad():
+        torch.testing.assert_close(adj.relation_product(x, w), dense.detach(), atol=1e-5, rtol=1e-5)
+    g = torch.randn(n, out)
+    (dense * g).sum().backward()
+    (fast * g).sum().backward()
+    torch.testing.assert_close(xs.grad, xd.grad, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(ws.grad, wd.grad, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(adj.transposed.to_dense(), adj.matrix.to_dense().t())
+
+
 def test_relation_adjacency_sorted_fast_path_equals_merge():
     """Sorted, repeat-free edges (what scene graphs and their batches carry) take the O(E) path;
     it gives the same matrix as sorting and merging, and a repeated edge still counts twice."""

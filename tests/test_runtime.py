@@ -63,3 +63,15 @@ def test_compile_falls_back_to_the_module_when_compiling_fails(monkeypatch, caps
     assert "--compile failed (RuntimeError: no compiler here)" in capsys.readouterr().out
     assert torch.equal(model(torch.zeros(2)), torch.ones(2)) and capsys.readouterr().out == ""
     assert runtime.maybe_compile(Broken(), False).__class__ is Broken
+
+
+def test_budget_plan_stops_and_keeps_a_decayed_last_epoch():
+    """Under --time-limit, judged by the longest epoch so far: an epoch that would end past the
+    limit is not started, and the last one that fits is flagged (it runs at the decayed rate)."""
+    from ffinet_pyg.train import budget_plan
+
+    assert budget_plan(None, 1e9, [100.0]) == (False, False)          # no budget
+    assert budget_plan(840.0, 0.0, []) == (False, False)              # nothing to judge by yet
+    assert budget_plan(840.0, 180.0, [180.0]) == (False, False)       # 3 more fit
+    assert budget_plan(840.0, 540.0, [170.0, 180.0]) == (False, True)  # this one fits, the next would not
+    assert budget_plan(840.0, 720.0, [170.0, 180.0, 180.0]) == (True, True)

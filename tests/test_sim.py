@@ -54,12 +54,18 @@ def _distance_to_polylines(points, lines):
 
 
 def test_files_load_with_av2_and_tracks_are_physical(generated):
+    """Every scenario has the AV's exact 110-step (50 in test) track; every other track lies within
+    the sensor range of the AV where it is recorded, is physical (no jumps), stays near a lane
+    (pedestrians and static objects aside), and carries velocities consistent with its positions."""
     from av2.datasets.motion_forecasting.data_schema import ObjectType, TrackCategory
     from av2.datasets.motion_forecasting.scenario_serialization import load_argoverse_scenario_parquet
     from av2.map.map_api import ArgoverseStaticMap
 
+    from ffinet_pyg.sim.recording import RecordingRules
+
+    reach = RecordingRules().sensor_range + 1.0          # + tracker noise
     root, _ = generated
-    speed_err = []
+    speed_err, n_fragments, n_parked = [], 0, 0
     for split in ("train", "val", "test"):
         for folder in folders(root / "a" / split):
             parquet, map_json = find_scenario_files(folder)
@@ -68,13 +74,22 @@ def test_files_load_with_av2_and_tracks_are_physical(generated):
             steps = 50 if split == "test" else 110
             assert len(scen.timestamps_ns) == steps
             lines = [amap.get_lane_segment_centerline(i)[:, :2] for i in amap.get_scenario_lane_segment_ids()]
+            lo = np.min([ln.min(0) for ln in lines], 0) + 15.0
+            hi = np.max([ln.max(0) for ln in lines], 0) - 15.0
             cats = {t.track_id: t.category for t in scen.tracks}
             assert list(cats.values()).count(TrackCategory.FOCAL_TRACK) == 1
+            av = [t for t in scen.tracks if t.track_id == "AV"]
+            assert len(av) == 1 and av[0].object_type == ObjectType.VEHICLE
+            assert av[0].category == TrackCategory.UNSCORED_TRACK and len(av[0].object_states) == steps
+            av_pos = np.array([s.position for s in av[0].object_states])
             for track in scen.tracks:
                 ts = np.array([s.timestep for s in track.object_states])
                 pos = np.array([s.position for s in track.object_states])
                 vel = np.array([s.velocity for s in track.object_states])
-                assert np.all(np.diff(ts) == 1), "tracks are contiguous"
+                assert np.all(np.diff(ts) > 0) and len(ts) >= (10 if steps == 110 else 1)
+                assert np.linalg.norm(pos - av_pos[ts], axis=1).max() <= reach
+                n_fragments += track.category == TrackCategory.TRACK_FRAGMENT
+                n_parked += track.track_id.startswith("parked-")
                 if track.category == TrackCategory.FOCAL_TRACK:
                     assert track.object_type == ObjectType.VEHICLE and len(ts) == steps
                     assert np.linalg.norm(np.diff(pos, axis=0), axis=1).sum() >= (10.0 if steps == 110 else 0)
@@ -84,16 +99,41 @@ def test_files_load_with_av2_and_tracks_are_physical(generated):
                     assert set(range(50)) <= set(ts.tolist())
                 if track.category == TrackCategory.TRACK_FRAGMENT:
                     assert not set(range(50)) <= set(ts.tolist())
-                # no teleports: at most 30 m/s between steps
-                assert np.linalg.norm(np.diff(pos, axis=0), axis=1).max(initial=0) < 3.0
-                if track.object_type != ObjectType.PEDESTRIAN:
-                    d = _distance_to_polylines(pos, lines)
-                    assert d.max() < 4.0, (folder.name, track.track_id, d.max())
-                if len(ts) > 2 and track.object_type == ObjectType.VEHICLE:
-                    diff = np.diff(pos, axis=0) / 0.1
-                    speed_err.append(np.linalg.norm(vel[1:] - diff, axis=1))
+                # no teleports: at most 30 m/s between consecutive steps
+                step = np.linalg.norm(np.diff(pos, axis=0), axis=1)[np.diff(ts) == 1]
+                assert step.max(initial=0) < 3.0
+                if track.object_type not in (ObjectType.PEDESTRIAN, ObjectType.STATIC):
+                    inside = ((pos >= lo) & (pos <= hi)).all(1)           # away from the map crop's edge
+                    if inside.any():
+                        d = _distance_to_polylines(pos[inside], lines)
+                        assert d.max() < 4.5, (folder.name, track.track_id, d.max())
+                contiguous = len(ts) > 22 and np.all(np.diff(ts) == 1)
+                if contiguous and track.object_type == ObjectType.VEHICLE:
+                    # a tracker's velocity: the positions' difference over +-10 steps
+                    diff = (pos[20:] - pos[:-20]) / 2.0
+                    speed_err.append(np.linalg.norm(vel[10:-10] - diff, axis=1))
     err = np.concatenate(speed_err)
     assert np.median(err) < 0.1 and np.percentile(err, 99) < 2.0, (np.median(err), np.percentile(err, 99))
+    assert n_fragments > 0 and n_parked > 0, "no track enters or leaves the sensor range, or nothing is parked"
+
+
+def test_stats_command_on_generated_and_real_data(generated, sample_dir, tmp_path, capsys):
+    """``sim stats`` reads both roots side by side; the generated data has the AV track in every
+    scene and a tracker's jitter on its stationary objects, near what the real scene shows."""
+    from ffinet_pyg.sim.__main__ import main as sim_main
+
+    root, _ = generated
+    out = tmp_path / "stats.json"
+    assert sim_main(["stats", str(root / "a"), str(sample_dir), "--out", str(out), "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    for label in ("agents / scene", "stationary jitter", "scenes with an AV track", "type vehicle", "category focal"):
+        assert label in text
+    sim, real = json.loads(out.read_text())
+    assert sim["av_share"] == 1.0 and real["av_share"] == 1.0 and real["scenes"] == 1
+    assert sim["scenes"] == 18 and not sim["failed"]
+    assert 0.05 < sim["stationary_jitter_m"]["median"] < 0.4, sim["stationary_jitter_m"]
+    assert sim["by_category_per_scene"]["focal"] == 1.0
+    assert sim_main(["stats", str(tmp_path / "nothing-here")]) == 2
 
 
 def test_generated_data_runs_through_reader_dataset_and_model(generated):
@@ -140,7 +180,7 @@ def test_main_job_end_to_end(tmp_path, monkeypatch):
     assert summary["preset"] == "cpu" and np.isfinite(summary["minFDE_k6_vs_constant_velocity"])
     assert "constant velocity" in (out / "metrics.txt").read_text()
     assert len(list((out / "figures").glob("*.png"))) == 1
-    assert (out / "run" / "best.pt").is_file() and (tmp_path / "data" / "sumo" / "generation.json").is_file()
+    assert (out / "run" / "best.pt").is_file() and (tmp_path / "data" / "sumo-v2" / "generation.json").is_file()
 
 
 def _foreign_folder(split_dir, name="user-scene"):

@@ -18,6 +18,20 @@ paper's; it only changes the optimization geometry: a step's error reaches every
 vector, and the model learns displacements of tens of metres in a few hundred steps instead of
 thousands (measured: 2 epochs on 8 synthetic scenes, loss 46.7 -> 31.4 with it, 46.0 -> 45.1
 without, lr 1e-3).
+
+Which mode ranks first is a decoding choice the paper leaves to the argmax of the scores.
+:func:`rank_min_risk` instead gives the top score to the mode of least expected endpoint
+error under the predicted mixture (a minimum-Bayes-risk choice):
+
+.. math::
+    k^\star_i = \arg\min_k \sum_j \pi^j_i \,
+    \lVert \hat{\mathbf{p}}^{k,T_p}_i - \hat{\mathbf{p}}^{j,T_p}_i \rVert, \qquad
+    \pi_i = \operatorname{softmax}(s_i),
+
+by swapping the scores of :math:`k^\star_i` and of the argmax; every trajectory and the set of
+probabilities stay as they are. The most probable mode is the one most often *best*, while the
+K = 1 metrics score the error of the one mode shown; :math:`k^\star` minimises that error's
+expectation under the model's own mixture.
 """
 
 from __future__ import annotations
@@ -28,6 +42,19 @@ import torch
 from torch import Tensor, nn
 
 from ..nn.mlp import MLP2, MLP3, make_norm
+
+
+def rank_min_risk(traj: Tensor, logits: Tensor) -> Tensor:
+    r"""Scores ``[N, K]`` with those of the argmax mode and of :math:`k^\star` (least expected
+    endpoint distance to the mixture, module docstring) swapped; ``traj [N, K, T_p, 2]``.
+    Each agent keeps its own probabilities, so K = 6 metrics other than brier do not change."""
+    prob = torch.softmax(logits.float(), -1)
+    end = traj[:, :, -1].float()                                             # [N, K, 2]
+    risk = (torch.cdist(end, end) * prob.unsqueeze(1)).sum(-1)               # [N, K]: E_j ||p_k - p_j||
+    best = risk.argmin(-1, keepdim=True)
+    top = logits.argmax(-1, keepdim=True)
+    out = logits.scatter(1, best, logits.gather(1, top))
+    return out.scatter(1, top, logits.gather(1, best))
 
 
 class MultiModalPredictor(nn.Module):

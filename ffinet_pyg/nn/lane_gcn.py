@@ -68,17 +68,18 @@ class LaneGCNConv(MessagePassing):
                 edge_sum: Optional[Tensor] = None, adj: Optional[Tensor] = None) -> Tensor:
         """``edge_sum`` (:meth:`sum_edge_terms`) may replace ``edge_attr``: the relative terms only
         enter linearly, so their per-(target, relation) sums can be computed once and shared by
-        every layer of a stack. ``adj`` (:func:`relation_adjacency`), when given, computes the same
+        every layer of a stack. ``adj`` (a :class:`LaneAdjacency`, or the CSR matrix of
+        :func:`relation_adjacency`), when given, computes the same
         per-(target, relation) sums as one sparse product instead of a gather and a scatter over the
         edges: no ``[E, C]`` message tensor is made (lane graphs have tens of thousands of edges a scene)."""
         n = x.size(0)
         if adj is not None:
-            # sparse products have no half-precision CPU kernels: this sum runs in float32 under autocast
-            with torch.autocast(x.device.type, enabled=False):
-                agg = torch.sparse.mm(adj, x.float())
+            if not isinstance(adj, LaneAdjacency):
+                adj = LaneAdjacency(adj)
+            y = self.center(x) + adj.relation_product(x, self.relation_weight)
         else:
             agg = self.propagate(edge_index, x=x, relation=relation, size=(n, n))
-        y = self.center(x) + agg.view(n, -1) @ self.relation_weight
+            y = self.center(x) + agg.view(n, -1) @ self.relation_weight
         if self.edge_weight is not None:
             if edge_sum is None:
                 if edge_attr is None:
@@ -128,6 +129,95 @@ class LaneGCN(nn.Module):
         for layer in self.layers:
             x = layer(x, edge_index, relation, edge_sum=edge_sum, adj=adj)
         return x
+
+
+class _SparseSum(torch.autograd.Function):
+    """``S @ x`` whose backward is ``S^T @ grad`` with a transpose built once and shared: autograd's
+    own backward of a CSR product converts the transposed matrix again in every layer."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, adj: "LaneAdjacency") -> Tensor:
+        ctx.adj = adj
+        return torch.sparse.mm(adj.matrix, x)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        return torch.sparse.mm(ctx.adj.transposed, grad.contiguous()), None
+
+
+class LaneAdjacency:
+    r"""The sparse lane topology of one batch, shared by every :class:`LaneGCNConv` of a model.
+
+    Holds :math:`\mathbf{S}` (``[N R, N]``, :func:`relation_adjacency`) and, built on first use,
+    its transpose (for gradients) and the same edges re-indexed by source,
+    :math:`\mathbf{B}_{i,\, jR + r} = \mathbf{S}_{iR + r,\, j}` (``[N, N R]``).
+    :meth:`relation_product` gives :math:`\sum_r \mathbf{W}_r \sum_{j \in \mathcal{N}_r(i)} \mathbf{x}_j`
+    in one of two equal orders: with gradients, :math:`(\mathbf{S}\mathbf{x})\mathbf{W}` (the
+    ``[N R, C]`` sums are what the weight gradient needs); without, :math:`\mathbf{B}(\mathbf{x}
+    \mathbf{W}_{cat})`, a dense product then a sparse one whose output is only ``[N, C]`` (the
+    ``[N R, C]`` output of :math:`\mathbf{S}\mathbf{x}` is most of a layer's time on CPU). Sparse
+    products have no half-precision CPU kernels, so they run in float32 under autocast."""
+
+    def __init__(self, matrix: Tensor) -> None:
+        self.matrix = matrix
+        self.num_nodes = matrix.size(1)
+        self.num_relations = matrix.size(0) // max(self.num_nodes, 1)
+        self._transposed: Optional[Tensor] = None
+        self._by_source: Optional[Tensor] = None
+
+    @classmethod
+    def build(cls, edge_index: Tensor, relation: Tensor, num_nodes: int, num_relations: int) -> "LaneAdjacency":
+        return cls(relation_adjacency(edge_index, relation, num_nodes, num_relations))
+
+    def _coo(self):
+        m = self.matrix
+        counts = m.crow_indices()[1:] - m.crow_indices()[:-1]
+        rows = torch.repeat_interleave(torch.arange(m.size(0), device=m.device), counts)
+        return rows, m.col_indices(), m.values()
+
+    @staticmethod
+    def _csr(rows: Tensor, cols: Tensor, values: Tensor, size) -> Tensor:
+        import warnings
+        key = rows * size[1] + cols
+        order = torch.argsort(key)
+        crow = torch.zeros(size[0] + 1, dtype=torch.long, device=rows.device)
+        crow[1:] = torch.bincount(rows, minlength=size[0]).cumsum(0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            return torch.sparse_csr_tensor(crow, cols[order], values[order], size, check_invariants=False)
+
+    @property
+    def transposed(self) -> Tensor:
+        r""":math:`\mathbf{S}^T`, ``[N, N R]`` CSR."""
+        if self._transposed is None:
+            rows, cols, values = self._coo()
+            self._transposed = self._csr(cols, rows, values, (self.matrix.size(1), self.matrix.size(0)))
+        return self._transposed
+
+    @property
+    def by_source(self) -> Tensor:
+        r""":math:`\mathbf{B}`, ``[N, N R]`` CSR: row = target, column = source * R + relation."""
+        if self._by_source is None:
+            rows, cols, values = self._coo()
+            r = self.num_relations
+            self._by_source = self._csr(rows // r, cols * r + rows % r, values, (self.num_nodes, self.matrix.size(0)))
+        return self._by_source
+
+    def sum(self, x: Tensor) -> Tensor:
+        r""":math:`\mathbf{S}\mathbf{x}`: ``[N R, C]`` per-(target, relation) sums, differentiable in ``x``."""
+        with torch.autocast(x.device.type, enabled=False):
+            return _SparseSum.apply(x.float(), self)
+
+    def relation_product(self, x: Tensor, weight: Tensor) -> Tensor:
+        """``[N, C_out]``: the relation-weighted neighbour sums; ``weight`` is ``[R * C, C_out]``."""
+        n, c = x.shape
+        if torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad):
+            return self.sum(x).view(n, -1) @ weight
+        r = self.num_relations
+        w_cat = weight.view(r, c, -1).permute(1, 0, 2).reshape(c, -1)          # [C, R * C_out]
+        z = (x @ w_cat.to(x.dtype)).view(n * r, -1)                             # row j R + r: x_j W_r
+        with torch.autocast(x.device.type, enabled=False):
+            return torch.sparse.mm(self.by_source, z.float()).to(x.dtype)
 
 
 def relation_adjacency(edge_index: Tensor, relation: Tensor, num_nodes: int, num_relations: int) -> Tensor:

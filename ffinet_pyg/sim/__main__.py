@@ -1,9 +1,14 @@
 """``python -m ffinet_pyg.sim generate --out DIR --train N --val M [--test K] --seed S [--workers W]``
+``python -m ffinet_pyg.sim stats ROOT [ROOT2] [--max-scenes N] [--out STATS.json]``
 
 Simulates traffic with Eclipse SUMO and writes it in the Argoverse 2 motion-forecasting layout,
 ``DIR/<split>/<scenario_id>/scenario_<id>.parquet`` and ``log_map_archive_<id>.json``, so that
 ``AV2Dataset(DIR, split)`` and every ``python -m ffinet_pyg.<command>`` read it unchanged.
 A rerun into the same folder resumes. Needs the ``[sim]`` extra (eclipse-sumo, libsumo).
+
+``stats`` summarises one or more dataset roots side by side (agents by type and category, track
+lengths, speeds, accelerations, heading rates, stationary jitter, lanes, the AV track): simulated
+data beside real Argoverse 2 scenes. It needs no simulator.
 """
 
 from __future__ import annotations
@@ -32,7 +37,17 @@ def main(argv: Optional[List[str]] = None) -> int:
     gen.add_argument("--allow-foreign", action="store_true",
                      help="write into splits that hold folders this generator did not make (kept, never counted "
                           "or removed); refused by default")
+    st = sub.add_parser("stats", help="statistics of one or more dataset roots, side by side")
+    st.add_argument("roots", nargs="+", help="dataset roots, splits or scenario folders")
+    st.add_argument("--max-scenes", type=positive_int, default=2000,
+                    help="read at most this many scenarios of a root, evenly spaced")
+    st.add_argument("--out", default=None, help="JSON file to write")
+    st.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
+    if args.command == "stats":
+        from .stats import main_stats
+
+        return main_stats(args.roots, args.max_scenes, args.out, not args.no_progress)
     from .generate import GenerateError, generate, report
 
     counts = {"train": args.train, "val": args.val, "test": args.test}

@@ -25,9 +25,11 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
+
+from .scenarios import GENERATOR_VERSION  # noqa: E402  (numpy only: no simulator needed)
 
 SPLITS = ("train", "val", "test")
 #: file written into every scenario folder this generator makes (hidden: av2's loaders and
@@ -46,6 +48,16 @@ def _legacy_owner(out: Path, seed: int) -> bool:
     except (OSError, ValueError):
         return False
     return isinstance(info, dict) and info.get("seed") == seed and not info.get("marks")
+
+
+def generator_version(out: Path) -> Optional[int]:
+    """The generator version a dataset's ``generation.json`` names (1 when it names none), or None
+    when there is no readable one."""
+    try:
+        info = json.loads((Path(out) / "generation.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return int(info.get("generator", 1)) if isinstance(info, dict) else None
 
 
 def owned(folder: Path, legacy: bool = False) -> bool:
@@ -70,10 +82,9 @@ def _job_seed(seed: int, split: str, job: int) -> np.random.SeedSequence:
 
 def run_job(out: str, split: str, job: int, seed: int, count: int) -> JobResult:
     """Simulate one network and write ``count`` scenarios of ``split``."""
-    from av2.datasets.motion_forecasting.scenario_serialization import serialize_argoverse_scenario_parquet
 
-    from .network import generate_network, parse_network
-    from .scenarios import WINDOW, WindowRules, cut_scenarios, to_av2_scenario
+    from .network import bend_network, generate_network, parse_network
+    from .scenarios import WINDOW, WindowRules, cut_scenarios, write_av2_scenario
     from .traffic import make_routes, simulate
 
     start = time.perf_counter()
@@ -85,7 +96,9 @@ def run_job(out: str, split: str, job: int, seed: int, count: int) -> JobResult:
         work = Path(tmp)
         net = work / "net.net.xml"
         info = generate_network(net, rng)
-        road = parse_network(net)
+        if rng.random() < 0.75:                  # most real roads curve somewhere
+            info.update(bend_network(net, rng, work))
+        road = parse_network(net, default_width=info["lane_width"])
         routes = make_routes(net, work, rng, duration, density=float(rng.uniform(0.5, 1.3)))
         tracks = simulate(net, routes, duration, int(rng.integers(1 << 30)), work / "sumo.log")
     city = f"sumo-{info['layout']}"
@@ -102,8 +115,7 @@ def run_job(out: str, split: str, job: int, seed: int, count: int) -> JobResult:
         folder = staging / cut.scenario_id
         folder.mkdir(parents=True, exist_ok=True)
         (folder / OWN_MARK).write_text(json.dumps({"seed": seed, "split": split, "job": job}) + "\n")
-        scenario = to_av2_scenario(cut, tracks, city, observed_only=split == "test")
-        serialize_argoverse_scenario_parquet(folder / f"scenario_{cut.scenario_id}.parquet", scenario)
+        write_av2_scenario(folder / f"scenario_{cut.scenario_id}.parquet", cut, city, observed_only=split == "test")
         (folder / f"log_map_archive_{cut.scenario_id}.json").write_text(json.dumps(cut.map_dict))
         os.replace(folder, final)
         written += 1
@@ -161,6 +173,11 @@ def generate(out: Path, counts: Dict[str, int], seed: int = 0, workers: int = 1,
         if prior_seed is not None and prior_seed != seed:
             raise GenerateError(f"{out} was generated with seed {prior_seed}; resuming it with seed {seed} would "
                                 "mix two datasets: use another --out or the same --seed")
+    prior_version = generator_version(out)
+    if prior_version is not None and prior_version != GENERATOR_VERSION:
+        raise GenerateError(f"{out} was written by generator version {prior_version} (this is version "
+                            f"{GENERATOR_VERSION}: ego AV, sensor range, tracker noise, parked objects); adding to it "
+                            "would mix two kinds of data: use another --out")
     for s in counts:
         split_dir = out / s
         foreign = sorted(p.name for p in split_dir.iterdir() if p.is_dir() and not owned(p, legacy)) \
@@ -224,7 +241,7 @@ def generate(out: Path, counts: Dict[str, int], seed: int = 0, workers: int = 1,
                "written": written, "already_there": skipped, "seconds": seconds,
                "scenarios_per_minute": 60.0 * written / seconds if seconds > 0 and jobs_run else None,
                "networks": dict(layouts), "sumo_warnings": dict(warnings.most_common()),
-               "windows_dropped": dict(dropped), "marks": not legacy,
+               "windows_dropped": dict(dropped), "marks": not legacy, "generator": GENERATOR_VERSION,
                "splits": {s: len([p for p in (out / s).iterdir() if p.is_dir()]) if (out / s).is_dir() else 0
                           for s in SPLITS}}
     tmp = out / ".generation.json.tmp"

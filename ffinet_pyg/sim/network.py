@@ -47,7 +47,9 @@ def generate_network(out: Path, rng: np.random.Generator) -> Dict:
     """Run ``netgenerate`` with a layout drawn from ``rng``; returns what was chosen."""
     layout = LAYOUTS[int(rng.integers(len(LAYOUTS)))]
     lanes = int(rng.integers(1, 4))
+    width = float(rng.uniform(2.8, 3.8))          # urban lane widths (SUMO's default is 3.2 m)
     args = [str(sumo_home() / "bin" / "netgenerate"), f"--{layout}", "--default.lanenumber", str(lanes),
+            "--default.lanewidth", f"{width:.2f}",
             "--sidewalks.guess", "true", "--sidewalks.guess.max-speed", "20", "--crossings.guess", "true",
             "--tls.guess", "true",
             "--seed", str(int(rng.integers(1 << 30))), "--no-turnarounds", "true", "-o", str(out),
@@ -65,7 +67,71 @@ def generate_network(out: Path, rng: np.random.Generator) -> Dict:
     res = subprocess.run(args, capture_output=True, text=True)
     if res.returncode != 0 or not out.exists():
         raise RuntimeError(f"netgenerate failed: {res.stderr.strip()[-500:]}")
-    return {"layout": layout, "lanes_per_direction": lanes}
+    return {"layout": layout, "lanes_per_direction": lanes, "lane_width": round(width, 2)}
+
+
+def bend_network(net: Path, rng: np.random.Generator, workdir: Path) -> Dict:
+    r"""Curve a ``netgenerate`` network's straight roads in place: a smooth warp of the plane,
+    :math:`(x, y) \mapsto (x + A \sin(k y + \phi_1),\; y + A \sin(k x + \phi_2))`, applied to
+    its nodes and to every edge densified to 10 m points, then ``netconvert`` rebuilds lengths,
+    junction shapes and internal lanes from the plain XML, so SUMO drives the curves itself. The
+    warp is a diffeomorphism (:math:`A k \le 0.25 < 1`): topology, connections and traffic
+    lights are kept. With wavelengths of 250-600 m and amplitudes up to 25 m, straight roads
+    become curves of a few hundred metres' radius; grid streets stop being parallel. Returns what
+    was drawn; on a netconvert failure the network stays straight (``"bent": False``)."""
+    wavelength = float(rng.uniform(250.0, 600.0))
+    k = 2 * math.pi / wavelength
+    amp = float(rng.uniform(0.3, 1.0)) * 0.25 / k
+    phase = rng.uniform(0, 2 * math.pi, 2)
+    info = {"bent": False, "bend_amplitude": round(amp, 1), "bend_wavelength": round(wavelength, 1)}
+    prefix = workdir / "plain"
+    conv = str(sumo_home() / "bin" / "netconvert")
+    res = subprocess.run([conv, "-s", str(net), "--plain-output-prefix", str(prefix)], capture_output=True, text=True)
+    if res.returncode != 0:
+        return info
+
+    def warp(xy: np.ndarray) -> np.ndarray:
+        return np.stack([xy[:, 0] + amp * np.sin(k * xy[:, 1] + phase[0]),
+                         xy[:, 1] + amp * np.sin(k * xy[:, 0] + phase[1])], -1)
+
+    nodes_file, edges_file = Path(f"{prefix}.nod.xml"), Path(f"{prefix}.edg.xml")
+    ntree = ET.parse(nodes_file)
+    node_xy = {}
+    for node in ntree.getroot().iter("node"):
+        xy = np.array([[float(node.get("x")), float(node.get("y"))]])
+        node_xy[node.get("id")] = xy[0]
+        w = warp(xy)[0]
+        node.set("x", f"{w[0]:.2f}")
+        node.set("y", f"{w[1]:.2f}")
+        if node.get("shape"):
+            node.attrib.pop("shape")          # rebuilt by netconvert
+    etree = ET.parse(edges_file)
+    for edge in etree.getroot().iter("edge"):
+        line = _shape(edge.get("shape")) if edge.get("shape") else np.stack([node_xy[edge.get("from")],
+                                                                               node_xy[edge.get("to")]])
+        dense = []
+        for a, b in zip(line[:-1], line[1:]):
+            n = max(1, int(math.ceil(np.linalg.norm(b - a) / 10.0)))
+            dense.append(a + (b - a) * np.linspace(0, 1, n, endpoint=False)[:, None])
+        dense = warp(np.concatenate(dense + [line[-1:]]))
+        edge.set("shape", " ".join(f"{x:.2f},{y:.2f}" for x, y in dense))
+        for lane in edge.iter("lane"):
+            lane.attrib.pop("shape", None)
+    ntree.write(nodes_file)
+    etree.write(edges_file)
+    args = [conv, "--node-files", str(nodes_file), "--edge-files", str(edges_file), "-o", str(net)]
+    for kind, flag in (("con", "--connection-files"), ("tll", "--tllogic-files"), ("typ", "--type-files")):
+        f = Path(f"{prefix}.{kind}.xml")
+        if f.exists():
+            args += [flag, str(f)]
+    backup = net.with_suffix(".straight.xml")
+    net.replace(backup)
+    res = subprocess.run(args, capture_output=True, text=True)
+    if res.returncode != 0 or not net.exists():
+        backup.replace(net)
+        return info
+    info["bent"] = True
+    return info
 
 
 def _shape(text: str) -> np.ndarray:
@@ -117,6 +183,8 @@ class RoadMap:
     seg_hi: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     centerlines: List[np.ndarray] = field(default_factory=list)
     lane_of_sumo: Dict[str, List[int]] = field(default_factory=dict)   # SUMO lane id -> segment indices
+    #: right boundaries of the rightmost vehicle lanes outside junctions (where vehicles park)
+    kerbs: List[np.ndarray] = field(default_factory=list)
 
     def crop(self, lo: Sequence[float], hi: Sequence[float]) -> Dict:
         """The Argoverse 2 map archive dict of every segment reaching into the box ``[lo, hi]``."""
@@ -135,8 +203,9 @@ def _points(a: np.ndarray) -> List[Dict[str, float]]:
     return [{"x": round(float(x), 3), "y": round(float(y), 3), "z": 0.0} for x, y in a]
 
 
-def parse_network(net_file: Path, max_segment_length: float = 20.0) -> RoadMap:
-    """Read a ``.net.xml`` into a :class:`RoadMap` (see the module docstring)."""
+def parse_network(net_file: Path, max_segment_length: float = 20.0, default_width: float = DEFAULT_WIDTH) -> RoadMap:
+    """Read a ``.net.xml`` into a :class:`RoadMap` (see the module docstring); ``default_width``
+    is the width of lanes that carry none (``netgenerate --default.lanewidth``)."""
     root = ET.parse(net_file).getroot()
     lanes: Dict[str, Dict] = {}
     edge_lanes: Dict[str, List[str]] = {}
@@ -146,7 +215,7 @@ def parse_network(net_file: Path, max_segment_length: float = 20.0) -> RoadMap:
         if func == "crossing":
             for lane in edge.iter("lane"):
                 shape = _shape(lane.get("shape"))
-                w = float(lane.get("width", DEFAULT_WIDTH))
+                w = float(lane.get("width", default_width))
                 crossings.append({"id": 900000 + len(crossings), "edge1": _points(_offset(shape, w / 2)[[0, -1]]),
                                   "edge2": _points(_offset(shape, -w / 2)[[0, -1]])})
             continue
@@ -159,7 +228,7 @@ def parse_network(net_file: Path, max_segment_length: float = 20.0) -> RoadMap:
                 continue
             lanes[lane.get("id")] = {"edge": edge.get("id"), "index": int(lane.get("index")), "kind": kind,
                                      "internal": func == "internal", "shape": shape,
-                                     "width": float(lane.get("width", DEFAULT_WIDTH))}
+                                     "width": float(lane.get("width", default_width))}
             edge_lanes.setdefault(edge.get("id"), []).append(lane.get("id"))
     succ: Dict[str, List[str]] = {k: [] for k in lanes}
     for c in root.iter("connection"):
@@ -207,6 +276,8 @@ def parse_network(net_file: Path, max_segment_length: float = 20.0) -> RoadMap:
                 "successors": [rm.segments[n]["id"] for n in nxt], "predecessors": [],
             })
             rm.centerlines.append(piece)
+            if right is None and not info["internal"] and info["kind"] == "VEHICLE":
+                rm.kerbs.append(_offset(piece, -w / 2))
     by_id = {s["id"]: s for s in rm.segments}
     for s in rm.segments:
         for n in s["successors"]:

@@ -1,63 +1,78 @@
-"""Cutting a simulation into Argoverse 2 scenarios.
+"""Cutting a simulation into Argoverse 2 scenarios, as recorded from an ego vehicle.
 
 Windows of 110 steps (50 observed, 60 future, 11 s) start every ``stride`` steps after a
 warm-up. Each window gets one focal track, drawn from the passenger cars that are present for
-all 110 steps and move at least ``min_focal_path`` metres. Tracks are the agents within
-``radius`` metres of the focal agent at the current step (index 49), with av2's categories:
+all 110 steps and move at least ``min_focal_path`` metres, and one **ego AV**: another passenger
+car present for all 110 steps that keeps the focal agent within 90 % of the sensor range
+throughout. What is written is what the AV would have recorded (:mod:`.recording`): agents
+only at the steps they are within the sensor range of the AV and not occluded, with a tracker's noise, plus
+parked and standing objects along the kerbs. The AV's own track is ``track_id "AV"``. Categories
+follow av2's, on the steps actually recorded:
 
 * FOCAL_TRACK: the focal agent;
-* SCORED_TRACK: other agents present for all 110 steps within ``scored_radius`` metres of the
+* SCORED_TRACK: other agents recorded for all 110 steps within ``scored_radius`` metres of the
   focal agent at the current step (the nearest ``max_scored``);
-* UNSCORED_TRACK: other agents present for all 50 observed steps;
-* TRACK_FRAGMENT: agents that enter or leave during the window.
+* UNSCORED_TRACK: other agents recorded for all 50 observed steps, and the AV (as in av2);
+* TRACK_FRAGMENT: the rest (entering or leaving the sensor range, occluded stationary objects).
 
-A window in which any of its tracks collides or is teleported by SUMO is dropped. The map is
-the network cropped to the tracks' extent plus a margin, so no track leaves its map.
+A window in which any recorded agent collides or is teleported by SUMO is dropped. The map is
+the network cropped to a box ``map_radius`` metres around the AV's path (Argoverse 2's map
+archives cover the AV's surroundings, not every track: the shared real scene's map spans
+about 100 x 195 m around the AV while its tracks reach 125 m away).
 """
 
 from __future__ import annotations
 
 import uuid
 from dataclasses import dataclass
-from typing import Dict, Iterator, Optional
+from typing import Dict, Iterator, List, Optional
 
 import numpy as np
 
 from .network import RoadMap
+from .recording import RecordingRules, in_sensor_range, occlude, parked_objects, tracker_noise
 from .traffic import Tracks
 
 OBSERVED, FUTURE = 50, 60
 WINDOW = OBSERVED + FUTURE
+#: part of every scenario id, so a scene cached from an older generator's output is never reused
+#: (2: ego AV, sensor range, tracker noise, parked objects, lane widths)
+GENERATOR_VERSION = 2
 
 
 @dataclass
 class WindowRules:
     warmup_steps: int = 600
     stride: int = 10
-    radius: float = 80.0
     scored_radius: float = 40.0
     max_scored: int = 6
     min_focal_path: float = 10.0
-    map_margin: float = 25.0
+    map_radius: float = 60.0
     focal_per_window: int = 2
 
 
 @dataclass
 class Cut:
-    """One scenario cut from a run, ready to write."""
+    """One scenario cut from a run, as recorded: ready to write."""
 
     scenario_id: str
     start: int
-    agents: np.ndarray      # indices into the run's tracks
-    category: np.ndarray    # av2 TrackCategory values
-    focal: int              # index into ``agents``
+    ids: List[str]
+    object_type: List[str]  # av2 ObjectType values
+    category: np.ndarray    # [n] av2 TrackCategory values
+    position: np.ndarray    # [n, 110, 2] (with the tracker's noise)
+    heading: np.ndarray     # [n, 110]
+    velocity: np.ndarray    # [n, 110, 2]
+    valid: np.ndarray       # [n, 110] recorded steps
+    focal_id: str
     map_dict: Dict
 
 
 def cut_scenarios(tracks: Tracks, road: RoadMap, rng: np.random.Generator, namespace: str,
                   rules: Optional[WindowRules] = None, limit: Optional[int] = None,
-                  stats: Optional[Dict[str, int]] = None) -> Iterator[Cut]:
+                  stats: Optional[Dict[str, int]] = None, recording: Optional[RecordingRules] = None) -> Iterator[Cut]:
     rules = rules or WindowRules()
+    recording = recording or RecordingRules()
     stats = stats if stats is not None else {}
     steps = tracks.valid.shape[1]
     cars = np.array([t == "vehicle" for t in tracks.object_type])
@@ -67,70 +82,130 @@ def cut_scenarios(tracks: Tracks, road: RoadMap, rng: np.random.Generator, names
             return
         w = slice(start, start + WINDOW)
         valid = tracks.valid[:, w]
-        present = valid.any(1)
         full = valid.all(1)
         pos = tracks.position[:, w]
+        clean = ~tracks.incident[:, w].any(1)
         path = np.where(full, np.linalg.norm(np.diff(pos, axis=1), axis=-1).sum(1), 0.0)
-        candidates = np.flatnonzero(full & cars & (path >= rules.min_focal_path) & ~tracks.incident[:, w].any(1))
+        candidates = np.flatnonzero(full & cars & (path >= rules.min_focal_path) & clean)
         if len(candidates) == 0:
             stats["no_focal_candidate"] = stats.get("no_focal_candidate", 0) + 1
             continue
         for focal in rng.choice(candidates, size=min(rules.focal_per_window, len(candidates)), replace=False):
             if limit is not None and made >= limit:
                 return
-            cut = _cut(tracks, road, rules, namespace, start, int(focal), valid, present, full, pos, stats)
+            cut = _cut(tracks, road, rules, recording, rng, namespace, start, int(focal), valid, full & cars & clean,
+                       pos, stats)
             if cut is not None:
                 made += 1
                 yield cut
 
 
-def _cut(tracks: Tracks, road: RoadMap, rules: WindowRules, namespace: str, start: int, focal: int,
-         valid: np.ndarray, present: np.ndarray, full: np.ndarray, pos: np.ndarray, stats: Dict) -> Optional[Cut]:
-    """The scenario of one (window, focal agent), or None when it cannot be used."""
+def _cut(tracks: Tracks, road: RoadMap, rules: WindowRules, rec: RecordingRules, rng: np.random.Generator,
+         namespace: str, start: int, focal: int, valid: np.ndarray, ego_ok: np.ndarray, pos: np.ndarray,
+         stats: Dict) -> Optional[Cut]:
+    """The scenario of one (window, focal agent) as an ego AV records it, or None when it cannot be used."""
     w = slice(start, start + WINDOW)
-    cur = start + OBSERVED - 1
-    here = tracks.valid[:, cur]
-    where = np.where(here[:, None], tracks.position[:, cur], np.nan)
-    first = np.argmax(valid, axis=1)
-    anchor = np.where(np.isnan(where), pos[np.arange(len(pos)), first], where)
-    dist = np.linalg.norm(anchor - tracks.position[focal, cur], axis=1)
-    agents = np.flatnonzero(present & (dist <= rules.radius))
+    gap = np.linalg.norm(pos - pos[focal][None], axis=-1).max(1)                 # [A] farthest from the focal
+    egos = np.flatnonzero(ego_ok & (gap <= 0.9 * rec.sensor_range))
+    egos = egos[egos != focal]
+    if len(egos) == 0:
+        stats["no_ego_vehicle"] = stats.get("no_ego_vehicle", 0) + 1
+        return None
+    ego = int(rng.choice(egos))
+    seen = in_sensor_range(pos, valid, pos[ego], rec.sensor_range)
+    seen[ego] = valid[ego]
+    keep = np.zeros(len(seen), dtype=bool)
+    keep[[ego, focal]] = True
+    seen = occlude(seen, keep, rng, rec)
+    agents = np.flatnonzero(seen.sum(1) >= rec.min_track_steps)
     if tracks.incident[agents, w].any():
         stats["dropped_incident"] = stats.get("dropped_incident", 0) + 1
         return None
-    category = np.where(valid[agents, :OBSERVED].all(1), 1, 0)
-    near = agents[(full[agents]) & (dist[agents] <= rules.scored_radius) & (agents != focal)]
+    sv = seen[agents]
+    cur = OBSERVED - 1
+    category = np.where(sv[:, :OBSERVED].all(1), 1, 0)
+    dist = np.linalg.norm(pos[agents, cur] - pos[focal, cur], axis=1)
+    near = np.flatnonzero(sv.all(1) & (dist <= rules.scored_radius) & (agents != focal) & (agents != ego))
     near = near[np.argsort(dist[near])][:rules.max_scored]
-    category[np.isin(agents, near)] = 2
+    category[near] = 2
     category[agents == focal] = 3
-    pts = pos[agents][valid[agents]]
-    lo, hi = pts.min(0) - rules.map_margin, pts.max(0) + rules.map_margin
+    category[agents == ego] = 1
+    ids = ["AV" if a == ego else tracks.ids[a] for a in agents]
+    types = [tracks.object_type[a] for a in agents]
+    position, heading, valid_out = pos[agents], tracks.heading[agents, w], sv
+    extra = parked_objects(road.kerbs, pos[ego], rng, rec, WINDOW)
+    if extra:
+        ids += [f"parked-{k}" for k in range(len(extra))]
+        types += [o["type"] for o in extra]
+        category = np.concatenate([category, np.where([o["valid"][:OBSERVED].all() for o in extra], 1, 0)])
+        position = np.concatenate([position, np.stack([o["position"] for o in extra])])
+        heading = np.concatenate([heading, np.stack([o["heading"] for o in extra])])
+        valid_out = np.concatenate([valid_out, np.stack([o["valid"] for o in extra])])
+    exact = np.array([i == "AV" for i in ids])
+    position, heading, velocity = tracker_noise(position, heading, valid_out, types, exact, rng, rec)
+    path = pos[ego]
+    lo, hi = path.min(0) - rules.map_radius, path.max(0) + rules.map_radius
     map_dict = road.crop(lo, hi)
     if not map_dict["lane_segments"]:
         stats["no_lanes"] = stats.get("no_lanes", 0) + 1
         return None
-    sid = str(uuid.uuid5(uuid.NAMESPACE_URL, f"ffinet-sumo/{namespace}/{start}/{tracks.ids[focal]}"))
-    return Cut(sid, start, agents, category, int(np.flatnonzero(agents == focal)[0]), map_dict)
+    sid = str(uuid.uuid5(uuid.NAMESPACE_URL, f"ffinet-sumo/{GENERATOR_VERSION}/{namespace}/{start}/{tracks.ids[focal]}"))
+    return Cut(sid, start, ids, types, category, position, heading, velocity, valid_out, tracks.ids[focal], map_dict)
 
 
-def to_av2_scenario(cut: Cut, tracks: Tracks, city: str, observed_only: bool = False):
+def to_av2_scenario(cut: Cut, city: str, observed_only: bool = False):
     """The cut as av2's ``ArgoverseScenario`` (``observed_only``: the 50 observed steps, as the test split)."""
     from av2.datasets.motion_forecasting.data_schema import (ArgoverseScenario, ObjectState, ObjectType, Track,
                                                              TrackCategory)
 
     n = OBSERVED if observed_only else WINDOW
     out = []
-    for k, a in enumerate(cut.agents):
-        sl = slice(cut.start, cut.start + n)
-        valid = tracks.valid[a, sl]
-        pos, head, vel = tracks.position[a, sl], tracks.heading[a, sl], tracks.velocity[a, sl]
+    for k, tid in enumerate(cut.ids):
+        valid = cut.valid[k, :n]
+        pos, head, vel = cut.position[k], cut.heading[k], cut.velocity[k]
         states = [ObjectState(observed=bool(t < OBSERVED), timestep=int(t), position=(float(pos[t, 0]), float(pos[t, 1])),
                               heading=float(head[t]), velocity=(float(vel[t, 0]), float(vel[t, 1])))
                   for t in np.flatnonzero(valid)]
         if not states:
             continue
-        out.append(Track(track_id=tracks.ids[a], object_states=states, object_type=ObjectType(tracks.object_type[a]),
+        out.append(Track(track_id=tid, object_states=states, object_type=ObjectType(cut.object_type[k]),
                          category=TrackCategory(int(cut.category[k]))))
     timestamps = (np.arange(n) + cut.start).astype(np.int64) * 100_000_000
     return ArgoverseScenario(scenario_id=cut.scenario_id, timestamps_ns=timestamps, tracks=out,
-                             focal_track_id=tracks.ids[cut.agents[cut.focal]], city_name=city, map_id=None, slice_id=None)
+                             focal_track_id=cut.focal_id, city_name=city, map_id=None, slice_id=None)
+
+
+def write_av2_scenario(path, cut: Cut, city: str, observed_only: bool = False) -> None:
+    """Write the cut as av2's scenario parquet: the table ``to_av2_scenario`` + av2's
+    ``serialize_argoverse_scenario_parquet`` write (same columns, dtypes and row order; tested),
+    built from the arrays in one go instead of a DataFrame column by column per track (which took
+    120 ms a scenario, most of the generator's time)."""
+    import pandas as pd
+
+    n = OBSERVED if observed_only else WINDOW
+    valid = cut.valid[:, :n]
+    rows, steps = np.nonzero(valid)                        # track-major, then time: av2's order
+    ids = np.asarray(cut.ids, dtype=object)
+    types = np.asarray(cut.object_type, dtype=object)
+    num = len(rows)
+    start = int(cut.start) * 100_000_000
+    frame = pd.DataFrame({
+        "observed": steps < OBSERVED,
+        "track_id": ids[rows],
+        "object_type": types[rows],
+        "object_category": np.asarray(cut.category, dtype=np.int64)[rows],
+        "timestep": steps.astype(np.int64),
+        "position_x": cut.position[rows, steps, 0].astype(np.float64),
+        "position_y": cut.position[rows, steps, 1].astype(np.float64),
+        "heading": cut.heading[rows, steps].astype(np.float64),
+        "velocity_x": cut.velocity[rows, steps, 0].astype(np.float64),
+        "velocity_y": cut.velocity[rows, steps, 1].astype(np.float64),
+    })
+    frame["scenario_id"] = cut.scenario_id
+    frame["start_timestamp"] = np.int64(start)
+    frame["end_timestamp"] = np.int64(start + (n - 1) * 100_000_000)
+    frame["num_timestamps"] = n
+    frame["focal_track_id"] = cut.focal_id
+    frame["city"] = city
+    assert len(frame) == num
+    frame.to_parquet(path)

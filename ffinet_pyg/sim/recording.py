@@ -1,0 +1,195 @@
+"""What a recording vehicle's perception would have written: the simulation seen from an ego AV.
+
+Argoverse 2 scenarios are recorded from an autonomous vehicle, and a model learns from what its
+tracker produced, not from the world. :func:`record` turns the agents of one window into that:
+
+* **Sensor range.** An agent is tracked only at the steps it lies within ``sensor_range`` of the
+  AV; a track with fewer than ``min_track_steps`` such steps is not written (the shared real
+  scene has no track shorter than 10 steps). Tracks therefore start, end and fragment.
+* **Tracker noise** (:func:`tracker_noise`). Positions get a smooth drifting error per axis: AR(1)
+  noise (step correlation ``noise_correlation``) averaged over ``noise_smoothing`` steps, with
+  marginal standard deviation ``position_noise``. A tracker's error is a filtered drift, not white
+  noise. On the stationary objects of the shared real scene, over their first 10 observed steps
+  (``python -m ffinet_pyg.sim stats``), the median RMS distance of positions from their mean is
+  0.071 m, the mean step-to-step movement 0.025 m and the lag-1 autocorrelation 0.70; these
+  parameters give 0.070 / 0.029 / 0.69 on the generated data (2026-12-14). White AR(1) noise of
+  the same spread moves twice as far a step and adds ~11 m/s^2 of spurious acceleration. Vehicle headings
+  get the same kind of error, ``heading_noise`` (the real stationary vehicles: median spread
+  0.6 degrees). Velocities are re-derived from the noisy positions, smoothed over
+  ``velocity_window`` steps each side as a tracker's filter does (the real stationary objects
+  report speeds of 0.0-0.2 m/s; this package's model reads positions only).
+* **Occlusion**: each tracked agent other than the AV and the focal one is, with probability
+  ``occlusion``, seen only during one random stretch of the window (parked cars, trucks and
+  buildings hide traffic; the real scene has 51 fragments among its 58 tracks).
+* **Parked and standing objects** (:func:`parked_objects`): vehicles parked along the kerbs
+  (beyond the rightmost lane's boundary), riderless bicycles and ``static`` objects there too,
+  and pedestrians standing on the sidewalk strip. Each is seen for a random stretch of the
+  window (occlusion), intersected with the sensor range, and jitters like every other track.
+
+The AV's own track (``track_id "AV"``, a vehicle, all 110 steps) is written exact: its pose
+comes from localization, not from the tracker.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, List, Sequence, Tuple
+
+import numpy as np
+
+#: object types whose heading a tracker estimates (pedestrians and static objects keep theirs)
+HEADED = ("vehicle", "bus", "motorcyclist", "cyclist")
+
+
+@dataclass
+class RecordingRules:
+    sensor_range: float = 100.0      # m: 94 % of the shared real scene's observations lie within it
+    min_track_steps: int = 10
+    position_noise: float = 0.15     # m, marginal std per axis (module docstring: how it was set)
+    noise_correlation: float = 0.87  # AR(1) coefficient per 0.1 s step
+    noise_smoothing: int = 9         # steps of the moving average over the AR(1) noise
+    heading_noise: float = 0.01      # rad (0.6 degrees)
+    velocity_window: int = 10        # steps each side of the smoothed difference (a 2 s span)
+    occlusion: float = 0.3           # probability that a tracked agent is seen for one stretch only
+    #: mean counts per scene (Poisson) of placed stationary objects; the shared real scene holds
+    #: ~15 stationary vehicles, 8 static objects, 4 riderless bicycles and several standing
+    #: pedestrians among its 58 tracks (SUMO already supplies queued and waiting traffic)
+    parked_vehicles: float = 8.0
+    static_objects: float = 4.0
+    riderless_bicycles: float = 2.0
+    standing_pedestrians: float = 3.0
+
+
+def ar1_noise(rng: np.random.Generator, shape: Tuple[int, ...], sigma: float, rho: float) -> np.ndarray:
+    """Stationary AR(1) noise along axis 1 (steps) with marginal std ``sigma``."""
+    eps = rng.standard_normal(shape) * sigma
+    out = np.empty(shape)
+    out[:, 0] = eps[:, 0]
+    scale = np.sqrt(max(0.0, 1.0 - rho * rho))
+    for t in range(1, shape[1]):                 # 110 steps, vectorised over agents and axes
+        out[:, t] = rho * out[:, t - 1] + scale * eps[:, t]
+    return out
+
+
+def tracker_error(rng: np.random.Generator, shape: Tuple[int, ...], sigma: float, rho: float,
+                  smoothing: int) -> np.ndarray:
+    """AR(1) noise along axis 1 averaged over ``smoothing`` steps (centred), scaled to marginal
+    standard deviation ``sigma``: a smooth drift like a tracking filter's error."""
+    w = max(1, int(smoothing))
+    pad = w // 2
+    raw = ar1_noise(rng, (shape[0], shape[1] + 2 * pad) + tuple(shape[2:]), 1.0, rho)
+    if w > 1:
+        c = np.cumsum(np.concatenate([np.zeros_like(raw[:, :1]), raw], 1), axis=1)
+        raw = (c[:, w:] - c[:, :-w]) / w                     # [N, S + 2 pad - w + 1, ...]
+    out = raw[:, :shape[1]]
+    # the marginal std of a w-step mean of unit AR(1) noise
+    lags = np.arange(-(w - 1), w)
+    var = ((w - np.abs(lags)) * rho ** np.abs(lags)).sum() / w ** 2
+    return out * (sigma / np.sqrt(var))
+
+
+def smoothed_velocity(position: np.ndarray, valid: np.ndarray, window: int, dt: float = 0.1) -> np.ndarray:
+    """``[N, S, 2]``: the difference of positions ``window`` steps apart on each side, divided by
+    its time span, each side clipped to the agent's valid steps (0 where an agent has one step)."""
+    n, s = valid.shape
+    steps = np.arange(s)
+    idx = np.where(valid, steps, -1)
+    first = np.where(valid.any(1), np.argmax(valid, 1), 0)
+    last = idx.max(1).clip(min=0)
+    lo = np.clip(steps[None] - window, first[:, None], last[:, None])
+    hi = np.clip(steps[None] + window, first[:, None], last[:, None])
+    rows = np.arange(n)[:, None]
+    span = (hi - lo) * dt
+    vel = (position[rows, hi] - position[rows, lo]) / np.where(span > 0, span, 1.0)[..., None]
+    return np.where((span > 0)[..., None] & valid[..., None], vel, 0.0)
+
+
+def tracker_noise(position: np.ndarray, heading: np.ndarray, valid: np.ndarray, object_type: Sequence[str],
+                  exact: np.ndarray, rng: np.random.Generator, rules: RecordingRules):
+    """Noisy ``(position, heading, velocity)`` of the tracks; rows where ``exact`` stay as given
+    (their velocity is still the smoothed difference of their positions)."""
+    n, s = valid.shape
+    noise = tracker_error(rng, (n, s, 2), rules.position_noise, rules.noise_correlation, rules.noise_smoothing)
+    noise[exact] = 0.0
+    pos = np.where(valid[..., None], position + noise, 0.0)
+    headed = np.array([t in HEADED for t in object_type], dtype=bool) & ~exact
+    hn = tracker_error(rng, (n, s), rules.heading_noise, rules.noise_correlation, rules.noise_smoothing)
+    head = np.where(valid, heading + np.where(headed[:, None], hn, 0.0), 0.0)
+    head = (head + np.pi) % (2 * np.pi) - np.pi
+    vel = smoothed_velocity(pos, valid, rules.velocity_window)
+    return pos, head, vel
+
+
+def occlude(seen: np.ndarray, keep: np.ndarray, rng: np.random.Generator, rules: RecordingRules) -> np.ndarray:
+    """``seen`` with each row not in ``keep`` restricted, with probability ``rules.occlusion``, to
+    one random stretch of at least ``min_track_steps`` steps."""
+    n, s = seen.shape
+    hit = (rng.random(n) < rules.occlusion) & ~keep
+    length = rng.integers(rules.min_track_steps, s + 1, size=n)
+    begin = (rng.random(n) * (s - length + 1)).astype(int)
+    steps = np.arange(s)[None]
+    stretch = (steps >= begin[:, None]) & (steps < (begin + length)[:, None])
+    return np.where(hit[:, None], seen & stretch, seen)
+
+
+def in_sensor_range(position: np.ndarray, valid: np.ndarray, ego: np.ndarray, sensor_range: float) -> np.ndarray:
+    """``[N, S]``: valid and within ``sensor_range`` of the ego position ``[S, 2]`` at that step."""
+    return valid & (np.linalg.norm(position - ego[None], axis=-1) <= sensor_range)
+
+
+def _polyline_point(line: np.ndarray, u: float) -> Tuple[np.ndarray, np.ndarray]:
+    """The point at arc fraction ``u`` of a polyline and its unit direction there."""
+    seg = np.diff(line, axis=0)
+    length = np.linalg.norm(seg, axis=1)
+    s = np.concatenate([[0.0], np.cumsum(length)])
+    target = u * s[-1]
+    k = int(np.clip(np.searchsorted(s, target, side="right") - 1, 0, len(seg) - 1))
+    d = seg[k] / max(length[k], 1e-9)
+    return line[k] + d * (target - s[k]), d
+
+
+#: (object type, offset beyond the kerb in m (low, high), random heading?)
+PLACED = {
+    "parked_vehicles": ("vehicle", (1.0, 1.4), False),
+    "static_objects": ("static", (0.5, 3.0), True),
+    "riderless_bicycles": ("riderless_bicycle", (0.6, 2.0), True),
+    "standing_pedestrians": ("pedestrian", (1.5, 4.0), True),
+}
+
+
+def parked_objects(kerbs: List[np.ndarray], ego: np.ndarray, rng: np.random.Generator, rules: RecordingRules,
+                   steps: int, min_gap: float = 5.5) -> List[Dict]:
+    """Stationary objects along the kerbs within sensor range of the ego path ``[S, 2]``.
+
+    ``kerbs``: right boundaries of the rightmost lanes (pointing along travel, so "beyond" is to
+    their right). Each object is ``{"type", "position" [S, 2], "heading" [S], "valid" [S]}``, seen
+    for one random stretch of at least ``min_track_steps`` steps, clipped to the sensor range."""
+    if not kerbs:
+        return []
+    centre = ego[steps // 2]
+    near = [k for k in kerbs if np.linalg.norm(k - centre, axis=1).min() <= rules.sensor_range]
+    if not near:
+        return []
+    lengths = np.array([np.linalg.norm(np.diff(k, axis=0), axis=1).sum() for k in near])
+    out: List[Dict] = []
+    placed: List[np.ndarray] = []
+    for field_name, (kind, (lo, hi), free_heading) in PLACED.items():
+        for _ in range(int(rng.poisson(getattr(rules, field_name)))):
+            k = int(rng.choice(len(near), p=lengths / lengths.sum()))
+            p, d = _polyline_point(near[k], float(rng.uniform(0.05, 0.95)))
+            right = np.array([d[1], -d[0]])
+            p = p + right * rng.uniform(lo, hi)
+            if any(np.linalg.norm(p - q) < (min_gap if kind == "vehicle" else 1.0) for q in placed):
+                continue
+            heading = float(rng.uniform(-np.pi, np.pi)) if free_heading else float(np.arctan2(d[1], d[0]))
+            length = int(rng.integers(rules.min_track_steps, steps + 1))
+            begin = int(rng.integers(0, steps - length + 1))
+            seen = np.zeros(steps, dtype=bool)
+            seen[begin:begin + length] = True
+            seen &= np.linalg.norm(ego - p, axis=1) <= rules.sensor_range
+            if seen.sum() < rules.min_track_steps:
+                continue
+            placed.append(p)
+            out.append({"type": kind, "position": np.repeat(p[None], steps, 0),
+                        "heading": np.full(steps, heading), "valid": seen})
+    return out

@@ -1,0 +1,219 @@
+"""``python -m ffinet_pyg.sim stats ROOT [ROOT2]``: what a model sees in a dataset, side by side.
+
+For every scenario under a root (any folder holding ``<scenario_id>/scenario_*.parquet`` at any
+depth: a dataset root, one split, one scenario), read with the package's own reader:
+
+* agents per scene, by object type and by av2 track category;
+* track lengths (observed steps) and the share of scenes with the ego vehicle's ``AV`` track;
+* speeds, accelerations and heading rates of moving objects, from the positions at 10 Hz
+  (what a tracker's output gives a model, whatever the file's velocity columns say);
+* the jitter of stationary objects (tracks that stay within 1 m of their mean), over their
+  first 10 observed steps: the RMS distance of the positions from their mean, the mean movement
+  from step to step, the lag-1 autocorrelation of the deviations; and the spread of their headings (a tracker's noise, which a perfect simulator lacks);
+* lane segments and lane nodes (``(lane_points - 1)`` a segment at the paper's 10 points) per scene.
+
+Distributions are printed as median and the 10th / 90th percentiles; ``--out`` writes the
+same as JSON. With two roots the columns sit side by side, so simulated data can be held
+against real Argoverse 2 scenes.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+
+from ..data.av2_reader import OBJECT_TYPES, read_map, read_scenario
+from ..data.errors import SceneError
+
+#: av2 ``TrackCategory`` names, by stored value.
+CATEGORIES = ("fragment", "unscored", "scored", "focal")
+DT = 0.1                  # s between steps (10 Hz)
+MOVING_SPEED = 1.0        # m/s: a step faster than this counts as moving (heading rates)
+STATIONARY_RADIUS = 1.0   # m: a track whose positions stay this close to their mean is stationary
+JITTER_STEPS = 10         # steps a stationary track's jitter is measured over
+LANE_POINTS = 10          # the paper config's centerline points a segment
+
+
+class StatsError(ValueError):
+    """A root that cannot be summarised (missing, or holding no scenario)."""
+
+
+def find_scenarios(root: Path) -> List[Path]:
+    """Scenario folders under ``root`` (itself included), sorted."""
+    if not root.exists():
+        raise StatsError(f"{root}: not found")
+    if not root.is_dir():
+        raise StatsError(f"{root}: not a folder")
+    folders = sorted({p.parent for p in root.rglob("scenario_*.parquet")})
+    if not folders:
+        raise StatsError(f"{root}: no scenario_*.parquet file under it (an Argoverse 2 layout is "
+                         "ROOT/<split>/<scenario_id>/scenario_<id>.parquet)")
+    return folders
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def scene_stats(scenario_dir: Path) -> Dict:
+    """One scenario's counts and its per-track / per-step samples."""
+    from ..data.av2_reader import find_scenario_files
+
+    parquet, map_json = find_scenario_files(scenario_dir)
+    scen = read_scenario(parquet)
+    lanes = read_map(map_json)
+    pos, valid, heading = scen.position, scen.valid, scen.heading          # [N, S, 2], [N, S], [N, S]
+
+    step = np.linalg.norm(np.diff(pos, axis=1), axis=-1) / DT              # [N, S-1] m/s
+    pair = valid[:, 1:] & valid[:, :-1]
+    speed = step[pair]
+    acc_ok = pair[:, 1:] & pair[:, :-1]
+    accel = (np.diff(step, axis=1) / DT)[acc_ok]
+    dh = _wrap(np.diff(heading, axis=1)) / DT
+    turning = pair & (step > MOVING_SPEED)
+    heading_rate = np.abs(dh[turning])
+
+    n_obs = valid.sum(1)
+    w = valid.astype(float)
+    mean = (pos * w[..., None]).sum(1) / np.maximum(n_obs, 1)[:, None]
+    dist = np.linalg.norm(pos - mean[:, None], axis=-1)
+    far = np.where(valid, dist, 0.0).max(1)
+    still = (n_obs >= JITTER_STEPS) & (far < STATIONARY_RADIUS)
+    # jitter over each stationary track's first JITTER_STEPS observed steps: a drift's spread grows
+    # with the span it is measured over, so a fixed span keeps datasets of different track lengths
+    # comparable
+    rank = np.cumsum(valid, 1)
+    first = valid & (rank <= JITTER_STEPS)
+    fmean = (pos * first[..., None]).sum(1) / JITTER_STEPS
+    dev = np.where(first[..., None], pos - fmean[:, None], 0.0)
+    jitter = np.sqrt((dev ** 2).sum(-1).sum(1) / JITTER_STEPS)[still]
+    num = ((dev[:, 1:] * dev[:, :-1]).sum(-1) * (first[:, 1:] & first[:, :-1])).sum(1)
+    jitter_ac1 = (num / np.maximum((dev ** 2).sum(-1).sum(1), 1e-12))[still]
+    step_move = (np.linalg.norm(np.diff(pos, axis=1), axis=-1) * (first[:, 1:] & first[:, :-1])).sum(1)
+    jitter_step = (step_move / (JITTER_STEPS - 1))[still]
+    # circular spread of a stationary track's headings: sqrt(-2 ln R), R the mean resultant length
+    c = np.where(valid, np.cos(heading), 0.0).sum(1) / np.maximum(n_obs, 1)
+    s = np.where(valid, np.sin(heading), 0.0).sum(1) / np.maximum(n_obs, 1)
+    r = np.clip(np.hypot(c, s), 1e-12, 1.0)
+    heading_spread = np.degrees(np.sqrt(-2 * np.log(r)))[still]
+
+    types = {OBJECT_TYPES[t]: int((scen.object_type == t).sum()) for t in np.unique(scen.object_type)}
+    cats = {CATEGORIES[c]: int((scen.category == c).sum()) for c in np.unique(scen.category) if 0 <= c < 4}
+    return {
+        "agents": int(len(scen.track_id)), "types": types, "categories": cats,
+        "stationary": int(still.sum()), "has_av": bool(np.any(scen.track_id == "AV")),
+        "lanes": int(lanes.num_lanes), "lane_nodes": int(lanes.num_lanes * (LANE_POINTS - 1)),
+        "track_length": n_obs.tolist(), "speed": speed.tolist(), "accel": accel.tolist(),
+        "heading_rate": heading_rate.tolist(), "jitter": jitter.tolist(), "jitter_ac1": jitter_ac1.tolist(), "jitter_step": jitter_step.tolist(), "heading_spread": heading_spread.tolist(),
+    }
+
+
+def _dist(values: Sequence[float]) -> Optional[Dict[str, float]]:
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if not len(v):
+        return None
+    p10, p50, p90 = np.percentile(v, [10, 50, 90])
+    return {"median": float(p50), "p10": float(p10), "p90": float(p90), "mean": float(v.mean()), "n": int(len(v))}
+
+
+def dataset_stats(root: Path, max_scenes: Optional[int] = None, progress: bool = False) -> Dict:
+    """The summary of one root: distributions over its scenes (evenly spaced, at most ``max_scenes``)."""
+    folders = find_scenarios(Path(root))
+    if max_scenes and len(folders) > max_scenes:
+        idx = np.linspace(0, len(folders) - 1, max_scenes).round().astype(int)
+        folders = [folders[i] for i in np.unique(idx)]
+    from tqdm import tqdm
+
+    scenes, failed = [], []
+    for f in tqdm(folders, desc=f"stats {root}", unit="scene", disable=not progress, leave=False):
+        try:
+            scenes.append(scene_stats(f))
+        except (SceneError, OSError, ValueError) as exc:
+            failed.append(f"{f}: {exc}")
+    if not scenes:
+        raise StatsError(f"{root}: none of its {len(folders)} scenarios could be read (first: {failed[0]})")
+    cat = lambda key: [x for s in scenes for x in s[key]]  # noqa: E731
+    types = sorted({t for s in scenes for t in s["types"]}, key=OBJECT_TYPES.index)
+    out = {
+        "root": str(root), "scenes": len(scenes), "failed": failed,
+        "agents_per_scene": _dist([s["agents"] for s in scenes]),
+        "by_type_per_scene": {t: float(np.mean([s["types"].get(t, 0) for s in scenes])) for t in types},
+        "by_category_per_scene": {c: float(np.mean([s["categories"].get(c, 0) for s in scenes])) for c in CATEGORIES},
+        "stationary_per_scene": float(np.mean([s["stationary"] for s in scenes])),
+        "av_share": float(np.mean([s["has_av"] for s in scenes])),
+        "track_length": _dist(cat("track_length")),
+        "speed": _dist(cat("speed")), "accel": _dist(cat("accel")), "heading_rate": _dist(cat("heading_rate")),
+        "stationary_jitter_m": _dist(cat("jitter")), "stationary_jitter_step_correlation": _dist(cat("jitter_ac1")),
+        "stationary_jitter_step_m": _dist(cat("jitter_step")),
+        "stationary_heading_spread_deg": _dist(cat("heading_spread")),
+        "lanes_per_scene": _dist([s["lanes"] for s in scenes]),
+        "lane_nodes_per_scene": _dist([s["lane_nodes"] for s in scenes]),
+    }
+    return out
+
+
+def _fmt(d: Optional[Dict[str, float]], digits: int) -> str:
+    if d is None:
+        return "-"
+    return f"{d['median']:.{digits}f} ({d['p10']:.{digits}f}-{d['p90']:.{digits}f})"
+
+
+ROWS = (  # (label, key, digits)
+    ("agents / scene", "agents_per_scene", 0),
+    ("track length (steps)", "track_length", 0),
+    ("speed (m/s, every observed step)", "speed", 2),
+    ("acceleration (m/s^2)", "accel", 2),
+    ("heading rate, moving (rad/s)", "heading_rate", 3),
+    ("stationary jitter, RMS (m)", "stationary_jitter_m", 3),
+    ("stationary jitter, step to step (m)", "stationary_jitter_step_m", 3),
+    ("stationary jitter, lag-1 correlation", "stationary_jitter_step_correlation", 2),
+    ("stationary heading spread (deg)", "stationary_heading_spread_deg", 2),
+    ("lane segments / scene", "lanes_per_scene", 0),
+    (f"lane nodes / scene ({LANE_POINTS - 1} a segment)", "lane_nodes_per_scene", 0),
+)
+
+
+def format_stats(results: List[Dict]) -> str:
+    """A side-by-side table: medians with 10th-90th percentiles, means per scene for counts."""
+    names = [f"{Path(r['root']).name or r['root']} ({r['scenes']} scenes)" for r in results]
+    rows = [[label] + [_fmt(r[key], digits) for r in results] for label, key, digits in ROWS]
+    rows.append(["scenes with an AV track"] + [f"{100 * r['av_share']:.0f} %" for r in results])
+    rows.append(["stationary objects / scene"] + [f"{r['stationary_per_scene']:.1f}" for r in results])
+    for c in CATEGORIES:
+        rows.append([f"category {c} / scene"] + [f"{r['by_category_per_scene'].get(c, 0.0):.1f}" for r in results])
+    types = [t for t in OBJECT_TYPES if any(t in r["by_type_per_scene"] for r in results)]
+    for t in types:
+        rows.append([f"type {t} / scene"] + [f"{r['by_type_per_scene'].get(t, 0.0):.1f}" for r in results])
+    header = ["median (p10-p90); counts: mean a scene"] + names
+    widths = [max(len(str(x[i])) for x in rows + [header]) for i in range(len(header))]
+    line = lambda xs: "  ".join(str(x).ljust(w) if i == 0 else str(x).rjust(w) for i, (x, w) in enumerate(zip(xs, widths)))  # noqa: E731
+    text = [line(header), line(["-" * w for w in widths])] + [line(r) for r in rows]
+    for r in results:
+        if r["failed"]:
+            text.append(f"{r['root']}: {len(r['failed'])} scenario(s) unreadable, e.g. {r['failed'][0]}")
+    return "\n".join(text)
+
+
+def main_stats(roots: List[str], max_scenes: Optional[int], out: Optional[str], progress: bool = True) -> int:
+    import sys
+
+    try:
+        results = [dataset_stats(Path(r), max_scenes, progress) for r in roots]
+    except StatsError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(format_stats(results))
+    if out:
+        from ..data.dataset import atomic_write_text
+
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(json.dumps(results, indent=2, default=float) + "\n", out)
+        print(f"wrote {out}")
+    return 0
+
+
+__all__ = ["dataset_stats", "format_stats", "scene_stats", "find_scenarios", "StatsError", "main_stats"]

@@ -1,0 +1,160 @@
+"""The recording model of the simulator (ego sensor range, tracker noise, parked objects) and the
+``sim stats`` summaries, without SUMO: against closed forms and brute force."""
+
+import numpy as np
+import pytest
+
+from ffinet_pyg.sim.recording import (RecordingRules, ar1_noise, in_sensor_range, parked_objects,
+                                      smoothed_velocity, tracker_noise)
+
+
+def test_ar1_noise_has_the_asked_spread_and_step_correlation():
+    x = ar1_noise(np.random.default_rng(0), (4000, 110), 0.15, 0.87)
+    assert abs(x.std() - 0.15) < 0.01
+    lag1 = (x[:, 1:] * x[:, :-1]).mean() / (x * x).mean()
+    assert abs(lag1 - 0.87) < 0.02
+
+
+def test_smoothed_velocity_is_exact_on_straight_motion_and_respects_validity():
+    t = np.arange(110) * 0.1
+    pos = np.stack([3.0 * t, -1.5 * t], -1)[None].repeat(2, 0)
+    valid = np.ones((2, 110), bool)
+    valid[1, :20] = valid[1, 60:] = False            # a track seen for 40 steps only
+    pos[1, ~valid[1]] = 0.0
+    vel = smoothed_velocity(pos, valid, 5)
+    np.testing.assert_allclose(vel[0], np.tile([3.0, -1.5], (110, 1)), atol=1e-9)
+    np.testing.assert_allclose(vel[1, valid[1]], np.tile([3.0, -1.5], (40, 1)), atol=1e-9)
+    assert not vel[1, ~valid[1]].any()
+    # one valid step: no velocity to derive
+    single = np.zeros((1, 110), bool)
+    single[0, 7] = True
+    assert not smoothed_velocity(pos[:1], single, 5).any()
+
+
+def test_tracker_noise_leaves_the_ego_exact_and_jitters_the_rest():
+    rng = np.random.default_rng(1)
+    n, s = 50, 110
+    pos = np.zeros((n, s, 2))
+    head = np.full((n, s), 0.3)
+    valid = np.ones((n, s), bool)
+    exact = np.zeros(n, bool)
+    exact[0] = True
+    types = ["vehicle"] * 25 + ["pedestrian"] * 25
+    rules = RecordingRules()
+    p, h, v = tracker_noise(pos, head, valid, types, exact, rng, rules)
+    assert not p[0].any() and np.allclose(h[0], 0.3)
+    rms = np.sqrt((p[1:] ** 2).sum(-1).mean(1) / 2)             # per axis
+    assert abs(np.median(rms) - rules.position_noise) < 0.08
+    assert np.allclose(h[25:], 0.3), "pedestrians keep their heading"
+    assert np.abs(h[1:25] - 0.3).std() > 0.002
+    # a stationary track's smoothed speed stays well under what raw differences of the jitter give
+    raw = np.linalg.norm(np.diff(p[1:], axis=1), axis=-1).mean() / 0.1
+    assert np.linalg.norm(v[1:], axis=-1).mean() < 0.6 * raw
+
+
+def test_sensor_range_brute_force():
+    rng = np.random.default_rng(2)
+    pos = rng.uniform(-150, 150, (30, 110, 2))
+    ego = rng.uniform(-20, 20, (110, 2))
+    valid = rng.random((30, 110)) < 0.9
+    got = in_sensor_range(pos, valid, ego, 100.0)
+    for i in range(30):
+        for t in range(110):
+            assert got[i, t] == (valid[i, t] and np.hypot(*(pos[i, t] - ego[t])) <= 100.0)
+
+
+def test_parked_objects_sit_beyond_the_kerb_within_range():
+    """Along a straight kerb running +x (right side is -y), objects lie to its right, at the
+    offsets of their kind, seen for at least min_track_steps steps, only within sensor range."""
+    kerb = np.stack([np.linspace(-200, 200, 41), np.zeros(41)], -1)
+    ego = np.stack([np.linspace(-20, 20, 110), np.full(110, 5.0)], -1)
+    rules = RecordingRules(parked_vehicles=20, static_objects=5, riderless_bicycles=5, standing_pedestrians=5)
+    objs = parked_objects([kerb], ego, np.random.default_rng(3), rules, 110)
+    assert len(objs) > 10
+    kinds = {o["type"] for o in objs}
+    assert {"vehicle", "pedestrian"} <= kinds
+    for o in objs:
+        y = o["position"][0, 1]
+        assert y < 0 and -4.1 <= y
+        if o["type"] == "vehicle":
+            assert -1.5 <= y <= -0.9 and abs(np.cos(o["heading"][0]) - 1) < 1e-9
+        assert o["valid"].sum() >= rules.min_track_steps
+        d = np.linalg.norm(ego - o["position"], axis=1)
+        assert (d[o["valid"]] <= rules.sensor_range).all()
+    cars = np.array([o["position"][0] for o in objs if o["type"] == "vehicle"])
+    gaps = np.linalg.norm(cars[:, None] - cars[None], axis=-1) + np.eye(len(cars)) * 1e9
+    assert gaps.min() >= 5.5
+    assert parked_objects([], ego, np.random.default_rng(3), rules, 110) == []
+
+
+def test_stats_on_the_real_scene(sample_dir):
+    from ffinet_pyg.sim.stats import dataset_stats, format_stats
+
+    r = dataset_stats(sample_dir)
+    assert r["scenes"] == 1 and r["av_share"] == 1.0
+    assert r["agents_per_scene"]["median"] == 58
+    assert r["by_category_per_scene"]["focal"] == 1.0
+    assert r["by_type_per_scene"]["riderless_bicycle"] == 4.0 and r["by_type_per_scene"]["static"] == 8.0
+    assert 0.02 < r["stationary_jitter_m"]["median"] < 0.4
+    assert "scenes with an AV track" in format_stats([r, r])
+
+
+def test_stats_refuses_a_root_without_scenarios(tmp_path):
+    from ffinet_pyg.sim.stats import StatsError, dataset_stats
+
+    with pytest.raises(StatsError, match="no scenario"):
+        dataset_stats(tmp_path)
+    with pytest.raises(StatsError, match="not found"):
+        dataset_stats(tmp_path / "missing")
+
+
+def test_tracker_error_spread_and_smoothness():
+    """The smoothed AR(1) error has the asked marginal spread, and moves far less from step to
+    step than white AR(1) noise of the same spread."""
+    from ffinet_pyg.sim.recording import tracker_error
+
+    rng = np.random.default_rng(4)
+    x = tracker_error(rng, (3000, 110), 0.2, 0.87, 9)
+    assert abs(x.std() - 0.2) < 0.015
+    white = ar1_noise(rng, (3000, 110), 0.2, 0.87)
+    assert np.abs(np.diff(x, axis=1)).mean() < 0.4 * np.abs(np.diff(white, axis=1)).mean()
+    assert tracker_error(rng, (5, 110, 2), 0.2, 0.87, 9).shape == (5, 110, 2)
+
+
+def test_occlusion_keeps_the_protected_rows_and_cuts_others_to_one_stretch():
+    from ffinet_pyg.sim.recording import occlude
+
+    seen = np.ones((400, 110), bool)
+    keep = np.zeros(400, bool)
+    keep[:2] = True
+    out = occlude(seen, keep, np.random.default_rng(5), RecordingRules(occlusion=0.5))
+    assert out[:2].all()
+    cut = ~out[2:].all(1)
+    assert 0.4 < cut.mean() < 0.6
+    for row in out[2:][cut]:
+        idx = np.flatnonzero(row)
+        assert len(idx) >= 10 and np.all(np.diff(idx) == 1)
+
+
+@pytest.mark.parametrize("observed_only", [False, True])
+def test_fast_parquet_writer_equals_av2_serializer(tmp_path, observed_only):
+    """The generator's vectorised writer gives the same table (values, dtypes, row order, parquet
+    schema) as av2's own serializer of the same scenario."""
+    import pandas as pd
+    import pyarrow.parquet as pq
+    from av2.datasets.motion_forecasting.scenario_serialization import serialize_argoverse_scenario_parquet
+
+    from ffinet_pyg.sim.scenarios import Cut, to_av2_scenario, write_av2_scenario
+
+    rng = np.random.default_rng(0)
+    n = 5
+    valid = rng.random((n, 110)) < 0.7
+    valid[0] = True
+    cut = Cut("abc", 700, ["AV", "pas1", "ped2", "parked-0", "x"], ["vehicle", "vehicle", "pedestrian", "static", "bus"],
+              np.array([1, 3, 0, 0, 2]), rng.normal(size=(n, 110, 2)) * 100, rng.normal(size=(n, 110)),
+              rng.normal(size=(n, 110, 2)), valid, "pas1", {})
+    ours, theirs = tmp_path / "a.parquet", tmp_path / "b.parquet"
+    write_av2_scenario(ours, cut, "sumo-x", observed_only)
+    serialize_argoverse_scenario_parquet(theirs, to_av2_scenario(cut, "sumo-x", observed_only))
+    pd.testing.assert_frame_equal(pd.read_parquet(ours), pd.read_parquet(theirs))
+    assert pq.read_schema(ours).remove_metadata() == pq.read_schema(theirs).remove_metadata()
