@@ -269,13 +269,13 @@ _M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4
 def keep_freed_memory() -> bool:
     """Ask glibc's malloc to keep freed memory for reuse instead of giving it back to the system.
 
-    By default every allocation above 32 MiB is a fresh ``mmap`` and goes back to the system when
-    freed, so each large CPU tensor of a step (a LaneGCN layer's ``[N R, C]`` sums are ~40 MB at
+    By default an allocation above malloc's mmap threshold (128 KiB, raised as blocks are freed, but
+    never past 32 MiB) is a fresh ``mmap`` and goes back to the system when freed, so each large CPU tensor of a step (a LaneGCN layer's ``[N R, C]`` sums are ~40 MB at
     batch 16) is page-faulted in again, one 4 KiB page at a time: zeroing 40 MB took 10.6 ms here
-    instead of 0.9 ms, and a CPU-preset training step was ~15 % slower (README "Memory"). Once
-    called, freed blocks stay in the process and the resident size stays near its peak (+16 % peak
-    RSS measured at the CPU preset). Calling it again does nothing; ``FFINET_MALLOC=system``
-    leaves malloc alone. Returns whether the setting took effect (glibc only; elsewhere: False)."""
+    instead of 0.9 ms, and CPU-preset training ran at 10.9 scenes/s instead of 15.1 (README,
+    "Scene cache and training throughput"). Once called, freed blocks stay in the process and the
+    resident size stays near its peak (+27 % peak RSS measured at the CPU preset). Calling it
+    again does nothing; ``FFINET_MALLOC=system`` leaves malloc alone. Returns whether the setting took effect (glibc only; elsewhere: False)."""
     global _MALLOC_SET
     if _MALLOC_SET is not None:
         return _MALLOC_SET
