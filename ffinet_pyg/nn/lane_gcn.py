@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import Optional, Union
 
 import torch
 from torch import Tensor, nn
@@ -65,7 +65,7 @@ class LaneGCNConv(MessagePassing):
             nn.init.uniform_(self.edge_weight, -1.0 / self.edge_dim ** 0.5, 1.0 / self.edge_dim ** 0.5)
 
     def forward(self, x: Tensor, edge_index: Tensor, relation: Tensor, edge_attr: Optional[Tensor] = None,
-                edge_sum: Optional[Tensor] = None, adj: Optional[Tensor] = None) -> Tensor:
+                edge_sum: Optional[Tensor] = None, adj: Union["LaneAdjacency", Tensor, None] = None) -> Tensor:
         """``edge_sum`` (:meth:`sum_edge_terms`) may replace ``edge_attr``: the relative terms only
         enter linearly, so their per-(target, relation) sums can be computed once and shared by
         every layer of a stack. ``adj`` (a :class:`LaneAdjacency`, or the CSR matrix of
@@ -122,7 +122,7 @@ class LaneGCN(nn.Module):
             layer.reset_parameters()
 
     def forward(self, x: Tensor, edge_index: Tensor, relation: Tensor, edge_attr: Optional[Tensor] = None,
-                edge_sum: Optional[Tensor] = None, adj: Optional[Tensor] = None) -> Tensor:
+                edge_sum: Optional[Tensor] = None, adj: Union["LaneAdjacency", Tensor, None] = None) -> Tensor:
         if edge_attr is not None and edge_sum is None and self.layers and self.layers[0].edge_dim:
             edge_sum = LaneGCNConv.sum_edge_terms(edge_attr, edge_index, relation, x.size(0),
                                                   self.layers[0].num_relations)

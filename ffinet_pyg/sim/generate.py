@@ -29,7 +29,7 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from .scenarios import GENERATOR_VERSION  # noqa: E402  (numpy only: no simulator needed)
+from .scenarios import GENERATOR_VERSION  # numpy only: importing it needs no simulator
 
 SPLITS = ("train", "val", "test")
 #: file written into every scenario folder this generator makes (hidden: av2's loaders and
@@ -41,27 +41,17 @@ class GenerateError(RuntimeError):
     """Generation refused before any work (the message says why and what to do)."""
 
 
-def _legacy_owner(out: Path, seed: int) -> bool:
-    """A dataset written before folders were marked: its generation.json, same seed, no marks."""
-    try:
-        info = json.loads((out / "generation.json").read_text())
-    except (OSError, ValueError):
-        return False
-    return isinstance(info, dict) and info.get("seed") == seed and not info.get("marks")
-
-
-def generator_version(out: Path) -> Optional[int]:
-    """The generator version a dataset's ``generation.json`` names (1 when it names none), or None
-    when there is no readable one."""
+def generation_info(out: Path) -> Optional[Dict]:
+    """A dataset's ``generation.json`` (what generated it), or None when it has no readable one."""
     try:
         info = json.loads((Path(out) / "generation.json").read_text())
     except (OSError, ValueError):
         return None
-    return int(info.get("generator", 1)) if isinstance(info, dict) else None
+    return info if isinstance(info, dict) else None
 
 
-def owned(folder: Path, legacy: bool = False) -> bool:
-    return (folder / OWN_MARK).is_file() or legacy
+def owned(folder: Path) -> bool:
+    return (folder / OWN_MARK).is_file()
 
 
 @dataclass
@@ -163,24 +153,20 @@ def generate(out: Path, counts: Dict[str, int], seed: int = 0, workers: int = 1,
     counts = {s: n for s, n in counts.items() if n > 0}       # a split given no count is never touched
     if out.exists() and not out.is_dir():
         raise GenerateError(f"--out {out}: is a file; a folder is expected")
-    legacy = _legacy_owner(out, seed)
-    prior = out / "generation.json"
-    if prior.is_file() and not legacy:
-        try:
-            prior_seed = json.loads(prior.read_text()).get("seed")
-        except (OSError, ValueError, AttributeError):
-            prior_seed = None
-        if prior_seed is not None and prior_seed != seed:
-            raise GenerateError(f"{out} was generated with seed {prior_seed}; resuming it with seed {seed} would "
-                                "mix two datasets: use another --out or the same --seed")
-    prior_version = generator_version(out)
+    # a dataset written before the generator-version field (version 1, which also predates the
+    # ownership marks) is refused like any other version: it is never resumed or added to
+    prior = generation_info(out) or {}
+    if prior.get("seed") is not None and prior["seed"] != seed:
+        raise GenerateError(f"{out} was generated with seed {prior['seed']}; resuming it with seed {seed} would "
+                            "mix two datasets: use another --out or the same --seed")
+    prior_version = int(prior.get("generator", 1)) if prior else None
     if prior_version is not None and prior_version != GENERATOR_VERSION:
         raise GenerateError(f"{out} was written by generator version {prior_version} (this is version "
                             f"{GENERATOR_VERSION}: ego AV, sensor range, tracker noise, parked objects); adding to it "
                             "would mix two kinds of data: use another --out")
     for s in counts:
         split_dir = out / s
-        foreign = sorted(p.name for p in split_dir.iterdir() if p.is_dir() and not owned(p, legacy)) \
+        foreign = sorted(p.name for p in split_dir.iterdir() if p.is_dir() and not owned(p)) \
             if split_dir.is_dir() else []
         if foreign and not allow_foreign:
             raise GenerateError(f"{split_dir} holds {len(foreign)} folder(s) this generator did not write "
@@ -198,7 +184,7 @@ def generate(out: Path, counts: Dict[str, int], seed: int = 0, workers: int = 1,
     layouts: Counter = Counter()
     written = skipped = jobs_run = 0
     def own_folders(s: str) -> List[Path]:
-        return sorted(p for p in (out / s).iterdir() if p.is_dir() and owned(p, legacy)) if (out / s).is_dir() else []
+        return sorted(p for p in (out / s).iterdir() if p.is_dir() and owned(p)) if (out / s).is_dir() else []
     have = lambda s: len(own_folders(s))  # noqa: E731
     bar = tqdm(total=sum(counts.values()), initial=sum(min(have(s), n) for s, n in counts.items()),
                desc="simulate + write", unit="scenario", disable=not progress, dynamic_ncols=True)
@@ -233,7 +219,7 @@ def generate(out: Path, counts: Dict[str, int], seed: int = 0, workers: int = 1,
     bar.close()
     for s, n in counts.items():          # a top-up round can overshoot: keep the first n of ours by name
         for extra in own_folders(s)[n:]:
-            if owned(extra):             # never a folder without our mark, legacy or not
+            if owned(extra):             # never a folder without our mark
                 shutil.rmtree(extra)
     seconds = time.perf_counter() - start
     shutil.rmtree(out / ".tmp", ignore_errors=True)
@@ -241,7 +227,7 @@ def generate(out: Path, counts: Dict[str, int], seed: int = 0, workers: int = 1,
                "written": written, "already_there": skipped, "seconds": seconds,
                "scenarios_per_minute": 60.0 * written / seconds if seconds > 0 and jobs_run else None,
                "networks": dict(layouts), "sumo_warnings": dict(warnings.most_common()),
-               "windows_dropped": dict(dropped), "marks": not legacy, "generator": GENERATOR_VERSION,
+               "windows_dropped": dict(dropped), "marks": True, "generator": GENERATOR_VERSION,
                "splits": {s: len([p for p in (out / s).iterdir() if p.is_dir()]) if (out / s).is_dir() else 0
                           for s in SPLITS}}
     tmp = out / ".generation.json.tmp"

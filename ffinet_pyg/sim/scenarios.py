@@ -154,7 +154,9 @@ def _cut(tracks: Tracks, road: RoadMap, rules: WindowRules, rec: RecordingRules,
 
 
 def to_av2_scenario(cut: Cut, city: str, observed_only: bool = False):
-    """The cut as av2's ``ArgoverseScenario`` (``observed_only``: the 50 observed steps, as the test split)."""
+    """The cut as av2's ``ArgoverseScenario`` (``observed_only``: the 50 observed steps, as the test split):
+    for callers that want av2's objects; the generator writes files with :func:`write_av2_scenario`,
+    tested to give the table av2's serializer makes from this."""
     from av2.datasets.motion_forecasting.data_schema import (ArgoverseScenario, ObjectState, ObjectType, Track,
                                                              TrackCategory)
 

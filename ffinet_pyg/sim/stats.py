@@ -25,7 +25,7 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
-from ..data.av2_reader import OBJECT_TYPES, read_map, read_scenario
+from ..data.av2_reader import OBJECT_TYPES, find_scenario_files, read_map, read_scenario
 from ..data.errors import SceneError
 
 #: av2 ``TrackCategory`` names, by stored value.
@@ -60,8 +60,6 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 
 def scene_stats(scenario_dir: Path) -> Dict:
     """One scenario's counts and its per-track / per-step samples."""
-    from ..data.av2_reader import find_scenario_files
-
     parquet, map_json = find_scenario_files(scenario_dir)
     scen = read_scenario(parquet)
     lanes = read_map(map_json)
