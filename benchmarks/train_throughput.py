@@ -5,7 +5,8 @@ and what the scene cache costs on disk.
         [--data data/sumo-v2] [--split val] [--scenes 128] [--configs cpu paper] [--amp off bf16]
         [--workers 0 1] [--steps 8]
 
-For each config (``cpu``: the main job's preset, hidden 32 and 5-point lanes; ``paper``: the
+For each config (``cpu``: the main job's preset of the checkout measured, ``ffinet_pyg.main.CPU_PRESET``
+(hidden 32, 5-point lanes, and in this version a narrower ActorNet); ``paper``: the
 paper's model, FFINetConfig() as it is, at the same batch of 16 scenes so that it fits 24 GiB),
 ``--amp`` mode and number of DataLoader workers, a fresh process (so that its peak resident memory
 is its own) trains on the first ``--scenes`` scenes of the split and reports:
@@ -47,8 +48,14 @@ from ffinet_pyg import FFINet, FFINetConfig, FFINetLoss  # noqa: E402
 from ffinet_pyg.data import AV2Dataset, load_scene  # noqa: E402
 from ffinet_pyg.runtime import Distributed, make_loader  # noqa: E402
 
+def _cpu_preset() -> dict:
+    """The main job's preset of the checkout measured (its model and batch; not its epochs)."""
+    from ffinet_pyg.main import CPU_PRESET
+    return {k: v for k, v in CPU_PRESET.items() if k not in ("epochs", "lr_decay_epoch")}
+
+
 CONFIGS = {
-    "cpu": dict(hidden=32, lane_points=5, batch_size=16),      # the main job's preset (ffinet_pyg.main)
+    "cpu": _cpu_preset(),                                      # the main job's preset (ffinet_pyg.main)
     "paper": dict(batch_size=16),                              # FFINetConfig() itself, batch 16
 }
 

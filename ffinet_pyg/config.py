@@ -94,6 +94,11 @@ class FFINetConfig:
     #: (the paper gives no depths; 1 and 4 reproduce its Table X counts).
     lane_encoder_layers: int = 1
     l2l_layers: int = 4
+    #: channels of the trajectory and future encoders' 1D CNN pyramid levels (LaneGCN's
+    #: ActorNet: 32, 64, 128, i.e. hidden/4, hidden/2, hidden at the paper's hidden 128). They do
+    #: not follow ``hidden`` by themselves: a narrower model sets them (the main job's CPU preset
+    #: uses 8, 16, 32; issue 9 measured the cost and the metrics).
+    actor_channels: Tuple[int, ...] = (32, 64, 128)
 
     # --- what the model sees (issue 8). The paper feeds raw metres everywhere; each
     # field below has a "paper" value (see PAPER_FAITHFUL) one flag away.
@@ -200,6 +205,8 @@ class FFINetConfig:
         for name in ("joint_weight", "endpoint_weight", "cls_weight", "init_weight", "cls_margin", "cls_threshold",
                      "cls_ignore", "lr_decayed", "heading_min_step", "turn_threshold", "lane_neighbor_max_angle"):
             need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)!r}")
+        need(len(self.actor_channels) > 0 and all(c >= 1 for c in self.actor_channels),
+             f"actor_channels must be one or more positive integers, got {list(self.actor_channels)}")
         need(len(self.lane_dilations) > 0 and all(d >= 1 for d in self.lane_dilations)
              and len(set(self.lane_dilations)) == len(self.lane_dilations),
              f"lane_dilations must be distinct positive integers, got {list(self.lane_dilations)}")

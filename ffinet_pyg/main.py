@@ -32,13 +32,20 @@ from .sim.scenarios import GENERATOR_VERSION
 #: epochs run, and the last that fits runs at the decayed learning rate (the paper's step
 #: schedule, shortened; ``train --time-limit``). On 2 cores an epoch of the default data takes
 #: about 3 minutes with its validation, so four fit the 14-minute budget.
-CPU_PRESET = dict(hidden=32, lane_points=5, batch_size=16, epochs=6, lr_decay_epoch=5)
+CPU_PRESET = dict(hidden=32, lane_points=5, actor_channels=(16, 32, 32), batch_size=16, epochs=6, lr_decay_epoch=5)
 #: versioned with the generator (``sim.scenarios.GENERATOR_VERSION``): data of an older generator
 #: under another name is left as it is, never mixed in or overwritten
 DEFAULT_DATA = Path(f"data/sumo-v{GENERATOR_VERSION}")
 DEFAULT_COUNTS = {"train": 3000, "val": 300}
 #: metrics reported as FFINet / constant velocity after the main job.
 RATIO_KEYS = ("minFDE_k6", "brier_minFDE_k6", "minFDE_k1", "avgMinFDE", "avgMinADE", "actorCR")
+
+
+def loader_workers() -> int:
+    """DataLoader workers for the main job: one on a machine of two cores or more. Loading and
+    rebuilding a scene's graph then overlaps the model's step instead of adding to it (issue 9:
+    data 8 % of a step instead of 16 %, 3.5 % faster on 2 cores); the batches are the same."""
+    return 1 if (os.cpu_count() or 1) >= 2 else 0
 
 
 def ensure_default_data(root: Path, counts, seed: int, workers: int) -> None:
@@ -102,7 +109,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     run = out / "run"
     train_args = ["--data-root", str(root), "--out", str(run), "--config", str(cfg_file),
                   "--time-limit", str(args.minutes * 60), "--preprocess-workers", str(args.workers),
-                  "--workers", "0"]
+                  "--workers", str(loader_workers())]
     if (run / "last.pt").exists():
         train_args.append("--resume")
     print(f"training FFINet ({preset} preset: hidden {cfg.hidden}, {cfg.epochs} epochs at most, "

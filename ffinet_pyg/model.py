@@ -84,7 +84,7 @@ class FFINet(nn.Module):
         h, norm, rel = cfg.hidden, cfg.norm, cfg.use_relative
         lane_edge_dim = 4 if cfg.lane_relative and cfg.use_relative else 0   # "w/o relatives" drops them too
         block = dict(residual=cfg.interaction_residual, pos_scale=cfg.rel_pos_scale)
-        self.trajectory_encoder = TrajectoryEncoder(3, cfg.num_hist_steps - 1, h)
+        self.trajectory_encoder = TrajectoryEncoder(3, cfg.num_hist_steps - 1, h, cfg.actor_channels)
         if cfg.use_object_type:
             self.object_type = nn.Embedding(len(OBJECT_TYPES), h)
         self.lane_encoder = LaneVectorEncoder(h, cfg.num_lane_relations, cfg.lane_encoder_layers, norm, lane_edge_dim)
@@ -96,7 +96,8 @@ class FFINet(nn.Module):
                                                   lane_edge_dim=lane_edge_dim, **block)
         if cfg.use_future_feedback:
             self.future_feedback = FutureFeedback(h, cfg.num_future_steps, cfg.use_feedback,
-                                                  cfg.use_future_interaction, cfg.use_feedforward, rel, norm, **block)
+                                                  cfg.use_future_interaction, cfg.use_feedforward, rel, norm,
+                                                  actor_channels=cfg.actor_channels, **block)
         if cfg.use_global_fusion:
             self.global_fusion = GlobalFusion(h, cfg.num_lane_relations, cfg.l2l_layers, rel, norm,
                                               lane_edge_dim=lane_edge_dim, **block)

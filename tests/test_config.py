@@ -29,7 +29,8 @@ def test_paper_faithful_is_one_flag_away():
 
 
 @pytest.mark.parametrize("field,value", [("cls_loss", "hinge"), ("position_scale", 0.0), ("rel_pos_scale", -1.0),
-                                         ("endpoint_scale", float("nan")), ("joint_weight", -0.5)])
+                                         ("endpoint_scale", float("nan")), ("joint_weight", -0.5),
+                                         ("actor_channels", (16, 0, 32)), ("actor_channels", ())])
 def test_bad_values_are_refused(field, value):
     with pytest.raises(ValueError, match=field):
         FFINetConfig(**{field: value})
@@ -44,8 +45,9 @@ def test_a_checkpoint_config_from_before_a_field_existed_keeps_its_model():
     from ffinet_pyg import FFINet
 
     old = {k: v for k, v in FFINetConfig.paper_faithful(hidden=16).to_dict().items()
-           if k not in PAPER_FAITHFUL and not k.startswith("lane_neighbor") and k != "cls_temperature"}
+           if k not in PAPER_FAITHFUL and not k.startswith("lane_neighbor") and k not in ("cls_temperature", "actor_channels")}
     cfg = FFINetConfig.from_dict(old, legacy=True)
     assert cfg.lane_neighbor_filter is False and cfg.interaction_residual is False
+    assert cfg.actor_channels == (32, 64, 128)                             # ActorNet's, whatever the hidden size
     assert FFINet(cfg).num_parameters() == FFINet(FFINetConfig.paper_faithful(hidden=16)).num_parameters()
     assert FFINetConfig.from_dict(old).interaction_residual is True       # a config file: today's defaults

@@ -312,3 +312,17 @@ def test_mode_ranking_applies_in_eval_only(real_graph):
     torch.testing.assert_close(ranked.logits, rank_min_risk(plain.traj, plain.logits))
     assert raw.logits.shape == plain.logits.shape
     assert FFINetConfig.paper_faithful().mode_ranking == "probability"
+
+
+def test_actor_channels_set_both_trajectory_encoders():
+    """``actor_channels`` sizes the 1D CNN pyramid of the history and the future encoder alike;
+    the default is LaneGCN's ActorNet (32, 64, 128) at any hidden size."""
+    def widths(enc):
+        return ([g[0].conv1.conv.out_channels for g in enc.groups],
+                [lat.conv.in_channels for lat in enc.lateral], enc.output.conv1.conv.out_channels)
+
+    model = FFINet(FFINetConfig(hidden=32, actor_channels=(16, 32, 32)))
+    for enc in (model.trajectory_encoder, model.future_feedback.future_encoder):
+        assert widths(enc) == ([16, 32, 32], [16, 32, 32], 32)
+    assert widths(FFINet(FFINetConfig(hidden=32)).trajectory_encoder) == ([32, 64, 128], [32, 64, 128], 32)
+

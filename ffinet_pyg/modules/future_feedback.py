@@ -22,7 +22,7 @@ passes its input on unchanged.
 
 from __future__ import annotations
 
-from typing import Tuple
+from typing import Sequence, Tuple
 
 import torch
 from torch import Tensor, nn
@@ -38,11 +38,11 @@ class FutureFeedback(nn.Module):
 
     def __init__(self, hidden: int, num_future_steps: int, feedback: bool = True, future: bool = True,
                  feedforward: bool = True, relative: bool = True, norm: str = "layer", residual: bool = False,
-                 pos_scale: float = 1.0) -> None:
+                 pos_scale: float = 1.0, actor_channels: Sequence[int] = (32, 64, 128)) -> None:
         super().__init__()
         self.num_future_steps = num_future_steps
         self.initial = nn.Sequential(MLP1(hidden, hidden, norm), nn.Linear(hidden, 2 * num_future_steps))
-        self.future_encoder = TrajectoryEncoder(2, num_future_steps, hidden)
+        self.future_encoder = TrajectoryEncoder(2, num_future_steps, hidden, actor_channels)
         block = dict(relative=relative, norm=norm, residual=residual, pos_scale=pos_scale)
         self.feedback = RelativeInteraction(hidden, hidden, **block) if feedback else None
         self.future = RelativeInteraction(hidden, hidden, **block) if future else None
