@@ -96,8 +96,9 @@ class FFINetConfig:
     l2l_layers: int = 4
     #: channels of the trajectory and future encoders' 1D CNN pyramid levels (LaneGCN's
     #: ActorNet: 32, 64, 128, i.e. hidden/4, hidden/2, hidden at the paper's hidden 128). They do
-    #: not follow ``hidden`` by themselves: a narrower model sets them (the main job's CPU preset
-    #: uses 8, 16, 32; issue 9 measured the cost and the metrics).
+    #: not follow ``hidden`` by themselves: a narrower model sets them (the main job's CPU preset,
+    #: hidden 32, uses 16, 32, 32; README "Scene cache and training throughput" gives its cost and
+    #: metrics).
     actor_channels: Tuple[int, ...] = (32, 64, 128)
 
     # --- what the model sees (issue 8). The paper feeds raw metres everywhere; each

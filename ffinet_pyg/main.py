@@ -27,8 +27,10 @@ from typing import List, Optional
 from .cli import nonnegative_int, positive_float, positive_int
 from .sim.scenarios import GENERATOR_VERSION
 
-#: CPU-sized model for the bounded main job: the paper's architecture, narrower and with
-#: coarser lane nodes (5 centerline points a segment). The budget decides how many of the six
+#: CPU-sized model for the bounded main job: the paper's architecture, narrower (hidden 32, and
+#: trajectory / future encoder pyramids of 16, 32, 32 channels instead of ActorNet's 32, 64, 128,
+#: which were a third of a step at this width) and with coarser lane nodes (5 centerline points a
+#: segment). The budget decides how many of the six
 #: epochs run, and the last that fits runs at the decayed learning rate (the paper's step
 #: schedule, shortened; ``train --time-limit``). On 2 cores an epoch of the default data takes
 #: about 3 minutes with its validation, so four fit the 14-minute budget.
