@@ -27,6 +27,10 @@ from ..nn.lane_gcn import LaneGCN
 from ..nn.mlp import make_norm
 
 
+#: LaneGCN's ActorNet pyramid channels (``FFINetConfig.actor_channels``' default).
+ACTOR_CHANNELS = (32, 64, 128)
+
+
 class Conv1dBlock(nn.Module):
     """Conv1d (no bias) + GroupNorm(1) + optional ReLU, LaneGCN's ``Conv1d``."""
 
@@ -68,7 +72,7 @@ class TrajectoryEncoder(nn.Module):
     """
 
     def __init__(self, in_channels: int, num_steps: int, hidden: int = 128,
-                 scales: Sequence[int] = (32, 64, 128)) -> None:
+                 scales: Sequence[int] = ACTOR_CHANNELS) -> None:
         super().__init__()
         self.num_steps = num_steps
         groups, c = [], in_channels

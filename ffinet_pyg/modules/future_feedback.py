@@ -30,7 +30,7 @@ from torch import Tensor, nn
 from ..data.graph import A2A
 from ..nn.mlp import MLP1
 from ..nn.relative_interaction import RelativeInteraction
-from .encoders import TrajectoryEncoder
+from .encoders import ACTOR_CHANNELS, TrajectoryEncoder
 
 
 class FutureFeedback(nn.Module):
@@ -38,7 +38,7 @@ class FutureFeedback(nn.Module):
 
     def __init__(self, hidden: int, num_future_steps: int, feedback: bool = True, future: bool = True,
                  feedforward: bool = True, relative: bool = True, norm: str = "layer", residual: bool = False,
-                 pos_scale: float = 1.0, actor_channels: Sequence[int] = (32, 64, 128)) -> None:
+                 pos_scale: float = 1.0, actor_channels: Sequence[int] = ACTOR_CHANNELS) -> None:
         super().__init__()
         self.num_future_steps = num_future_steps
         self.initial = nn.Sequential(MLP1(hidden, hidden, norm), nn.Linear(hidden, 2 * num_future_steps))
