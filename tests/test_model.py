@@ -326,3 +326,48 @@ def test_actor_channels_set_both_trajectory_encoders():
         assert widths(enc) == ([16, 32, 32], [16, 32, 32], 32)
     assert widths(FFINet(FFINetConfig(hidden=32)).trajectory_encoder) == ([32, 64, 128], [32, 64, 128], 32)
 
+
+
+def _actornet_reference(enc, seq):
+    """LaneGCN's ActorNet written plainly on [N, C, L] tensors (conv1d, group_norm, linear
+    interpolation), with the parameters of ``enc``: what the channels-last encoder must compute."""
+    import torch.nn.functional as F
+
+    def block(b, x):
+        y = F.conv1d(x, b.conv.weight, stride=b.conv.stride, padding=b.conv.padding)
+        y = F.group_norm(y, 1, b.norm.weight, b.norm.bias, b.norm.eps)
+        return torch.relu(y) if b.act else y
+
+    def res(r, x):
+        skip = x if r.down is None else block(r.down, x)
+        return torch.relu(block(r.conv2, block(r.conv1, x)) + skip)
+
+    x, levels = seq.transpose(1, 2), []
+    for group in enc.groups:
+        for r in group:
+            x = res(r, x)
+        levels.append(x)
+    out = block(enc.lateral[-1], levels[-1])
+    for i in range(len(levels) - 2, -1, -1):
+        out = F.interpolate(out, size=levels[i].size(-1), mode="linear", align_corners=False)
+        out = out + block(enc.lateral[i], levels[i])
+    return enc.temporal(res(enc.output, out).flatten(1))
+
+
+@pytest.mark.parametrize("steps,channels", [(49, (32, 64, 128)), (60, (16, 32, 32)), (7, (8, 8))])
+def test_trajectory_encoder_equals_the_plain_1d_actornet(steps, channels):
+    """The channels-last ``conv2d`` form of the trajectory encoder is LaneGCN's 1D ActorNet:
+    same outputs and same gradients for every parameter and the input, odd lengths included."""
+    from ffinet_pyg.modules.encoders import TrajectoryEncoder
+
+    torch.manual_seed(0)
+    enc = TrajectoryEncoder(3, steps, 32, channels)
+    seq = torch.randn(9, steps, 3)
+    a, b = seq.clone().requires_grad_(), seq.clone().requires_grad_()
+    got, want = enc(a), _actornet_reference(enc, b)
+    torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-5)
+    g = torch.randn_like(got)
+    grads = torch.autograd.grad(got, [a, *enc.parameters()], g)
+    ref = torch.autograd.grad(want, [b, *enc.parameters()], g)
+    for x, y in zip(grads, ref):
+        torch.testing.assert_close(x, y, atol=1e-4, rtol=1e-4)

@@ -157,6 +157,61 @@ def test_lane_adjacency_orders_and_gradients_against_dense():
     torch.testing.assert_close(adj.transposed.to_dense(), adj.matrix.to_dense().t())
 
 
+def test_slot_sum_gathers_equal_the_sparse_product():
+    """LaneAdjacency.slot_sum (a gather of each slot's first edge plus an index_add of the rest)
+    equals S x computed densely: with many edges in a slot, a repeated edge (a CSR value of 2),
+    empty slots, in float64 and bfloat16 too; a matrix of non-count weights takes the CSR product."""
+    from ffinet_pyg.nn import LaneAdjacency
+    from ffinet_pyg.nn.lane_gcn import relation_adjacency
+
+    torch.manual_seed(3)
+    n, c, r = 11, 6, 3
+    src, dst, rel = torch.randint(0, n, (50,)), torch.randint(0, n, (50,)), torch.randint(0, r, (50,))
+    src, dst, rel = torch.cat([src, src[:3]]), torch.cat([dst, dst[:3]]), torch.cat([rel, rel[:3]])  # repeats
+    adj = LaneAdjacency(relation_adjacency(torch.stack([src, dst]), rel, n, r))
+    assert adj.matrix.values().max() >= 2 and adj.slot_plan[1].numel() > 0
+    dense = torch.zeros(n * r, n, dtype=torch.float64)
+    dense.index_put_((dst * r + rel, src), torch.ones(src.numel(), dtype=torch.float64), accumulate=True)
+    assert (dense.sum(1) == 0).any()                                  # some slots are empty
+    x = torch.randn(n, c, dtype=torch.float64)
+    torch.testing.assert_close(adj.slot_sum(x), dense @ x)
+    torch.testing.assert_close(adj.slot_sum(x.float()), (dense @ x).float())
+    got = adj.slot_sum(x.to(torch.bfloat16))
+    assert got.dtype is torch.bfloat16
+    torch.testing.assert_close(got.double(), dense @ x.to(torch.bfloat16).double(), atol=0.05, rtol=0.02)
+
+    m = adj.matrix
+    weighted = LaneAdjacency(torch.sparse_csr_tensor(m.crow_indices(), m.col_indices(), m.values() * 0.5, m.shape,
+                                                         check_invariants=True))
+    assert weighted.slot_plan is None
+    torch.testing.assert_close(weighted.slot_sum(x.float()), (0.5 * dense @ x).float())
+
+
+def test_relation_product_under_bf16_autocast_matches_float32():
+    """Under bf16 autocast the relation product runs as (S x) W in bf16 (no float32 round trip of the
+    [N R, C] sums), with and without gradients, and stays close to the float32 product."""
+    from ffinet_pyg.nn import LaneAdjacency
+
+    torch.manual_seed(4)
+    n, c, out, r = 40, 16, 8, 5
+    src, dst, rel = torch.randint(0, n, (150,)), torch.randint(0, n, (150,)), torch.randint(0, r, (150,))
+    adj = LaneAdjacency.build(torch.stack([src, dst]), rel, n, r)
+    x, w = torch.randn(n, c), torch.randn(r * c, out) / c ** 0.5
+    with torch.no_grad():
+        want = adj.relation_product(x, w)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            got = adj.relation_product(x, w)
+    assert got.dtype is torch.bfloat16
+    torch.testing.assert_close(got.float(), want, atol=0.1, rtol=0.05)
+    xs = x.clone().requires_grad_()
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        y = adj.relation_product(xs, w)
+    y.float().sum().backward()
+    xr = x.clone().requires_grad_()
+    adj.relation_product(xr, w).sum().backward()
+    torch.testing.assert_close(xs.grad, xr.grad, atol=0.1, rtol=0.05)
+
+
 def test_relation_adjacency_sorted_fast_path_equals_merge():
     """Sorted, repeat-free edges (what scene graphs and their batches carry) take the O(E) path;
     it gives the same matrix as sorting and merging, and a repeated edge still counts twice."""

@@ -12,6 +12,11 @@ r"""Spatial-temporal encoding (paper Sec. III-C).
 
 Norm layers inside the 1D CNN are ``GroupNorm(1, C)`` as in LaneGCN (it normalizes each agent's
 whole sequence, so batching never mixes agents).
+
+The 1D CNN holds a sequence as a one-row image in channels-last memory, ``[N, C, 1, L]`` with the
+channels innermost, and convolves with ``conv2d`` and a ``1 x k`` kernel: the same function and the
+same ``nn.Conv1d`` parameters, but oneDNN's 1D convolution in the ``[N, C, L]`` layout was 1.2-2.5x
+slower on CPU (README "Scene cache and training throughput").
 """
 
 from __future__ import annotations
@@ -31,8 +36,14 @@ from ..nn.mlp import make_norm
 ACTOR_CHANNELS = (32, 64, 128)
 
 
+def as_rows(seq: Tensor) -> Tensor:
+    """``[N, L, C]`` sequences -> ``[N, C, 1, L]`` one-row images in channels-last memory."""
+    return seq.transpose(1, 2).unsqueeze(2).contiguous(memory_format=torch.channels_last)
+
+
 class Conv1dBlock(nn.Module):
-    """Conv1d (no bias) + GroupNorm(1) + optional ReLU, LaneGCN's ``Conv1d``."""
+    """Conv1d (no bias) + GroupNorm(1) + optional ReLU, LaneGCN's ``Conv1d``, on ``[N, C, 1, L]``
+    one-row images (:func:`as_rows`)."""
 
     def __init__(self, c_in: int, c_out: int, kernel: int = 3, stride: int = 1, act: bool = True) -> None:
         super().__init__()
@@ -41,12 +52,14 @@ class Conv1dBlock(nn.Module):
         self.act = act
 
     def forward(self, x: Tensor) -> Tensor:
-        x = self.norm(self.conv(x))
+        conv = self.conv
+        x = F.conv2d(x, conv.weight.unsqueeze(2), stride=(1, conv.stride[0]), padding=(0, conv.padding[0]))
+        x = self.norm(x)
         return torch.relu(x) if self.act else x
 
 
 class Res1d(nn.Module):
-    """LaneGCN's residual 1D conv block."""
+    """LaneGCN's residual 1D conv block (on ``[N, C, 1, L]`` one-row images)."""
 
     def __init__(self, c_in: int, c_out: int, stride: int = 1) -> None:
         super().__init__()
@@ -92,17 +105,18 @@ class TrajectoryEncoder(nn.Module):
 
     def forward(self, seq: Tensor) -> Tensor:
         """``seq``: ``[N, num_steps, in_channels]`` -> ``[N, hidden]``."""
-        x = seq.transpose(1, 2)
+        x = as_rows(seq)                                       # [N, in_channels, 1, num_steps]
         levels = []
         for group in self.groups:
             x = group(x)
             levels.append(x)
         out = self.lateral[-1](levels[-1])
         for i in range(len(levels) - 2, -1, -1):
-            out = F.interpolate(out, size=levels[i].size(-1), mode="linear", align_corners=False)
+            # linear interpolation along time (the single row keeps its place)
+            out = F.interpolate(out, size=(1, levels[i].size(-1)), mode="bilinear", align_corners=False)
             out = out + self.lateral[i](levels[i])
-        out = self.output(out)                                 # [N, hidden, num_steps]
-        return self.temporal(out.flatten(1))
+        out = self.output(out)                                 # [N, hidden, 1, num_steps]
+        return self.temporal(out.flatten(1))                   # flattened as (channel, step)
 
 
 class LaneVectorEncoder(nn.Module):

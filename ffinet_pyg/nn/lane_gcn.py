@@ -131,32 +131,46 @@ class LaneGCN(nn.Module):
         return x
 
 
-class _SparseSum(torch.autograd.Function):
-    """``S @ x`` whose backward is ``S^T @ grad`` with a transpose built once and shared: autograd's
-    own backward of a CSR product converts the transposed matrix again in every layer."""
+class _SlotSum(torch.autograd.Function):
+    r""":math:`\mathbf{S}\mathbf{x}` as gathers (:meth:`LaneAdjacency.slot_sum`), whose backward is
+    :math:`\mathbf{S}^T\mathbf{g}`, one sparse product with a transpose built once and shared by every
+    layer (autograd's own backward of a CSR product converts the transposed matrix again in each)."""
 
     @staticmethod
     def forward(ctx, x: Tensor, adj: "LaneAdjacency") -> Tensor:
         ctx.adj = adj
-        return torch.sparse.mm(adj.matrix, x)
+        return adj.slot_sum(x)
 
     @staticmethod
     def backward(ctx, grad: Tensor):
-        return torch.sparse.mm(ctx.adj.transposed, grad.contiguous()), None
+        g = grad.contiguous()
+        if g.dtype == torch.float32:
+            return torch.sparse.mm(ctx.adj.transposed, g), None
+        # sparse products have no half-precision CPU kernels: this one runs in float32
+        return torch.sparse.mm(ctx.adj.transposed, g.float()).to(g.dtype), None
 
 
 class LaneAdjacency:
     r"""The sparse lane topology of one batch, shared by every :class:`LaneGCNConv` of a model.
 
     Holds :math:`\mathbf{S}` (``[N R, N]``, :func:`relation_adjacency`) and, built on first use,
-    its transpose (for gradients) and the same edges re-indexed by source,
-    :math:`\mathbf{B}_{i,\, jR + r} = \mathbf{S}_{iR + r,\, j}` (``[N, N R]``).
-    :meth:`relation_product` gives :math:`\sum_r \mathbf{W}_r \sum_{j \in \mathcal{N}_r(i)} \mathbf{x}_j`
-    in one of two equal orders: with gradients, :math:`(\mathbf{S}\mathbf{x})\mathbf{W}` (the
-    ``[N R, C]`` sums are what the weight gradient needs); without, :math:`\mathbf{B}(\mathbf{x}
-    \mathbf{W}_{cat})`, a dense product then a sparse one whose output is only ``[N, C]`` (the
-    ``[N R, C]`` output of :math:`\mathbf{S}\mathbf{x}` is most of a layer's time on CPU). Sparse
-    products have no half-precision CPU kernels, so they run in float32 under autocast."""
+    its transpose (for gradients), the same edges re-indexed by source,
+    :math:`\mathbf{B}_{i,\, jR + r} = \mathbf{S}_{iR + r,\, j}` (``[N, N R]``), and the gather plan
+    of :meth:`slot_sum`. :meth:`relation_product` gives
+    :math:`\sum_r \mathbf{W}_r \sum_{j \in \mathcal{N}_r(i)} \mathbf{x}_j` in one of two equal orders:
+
+    * with gradients, or in reduced precision: :math:`(\mathbf{S}\mathbf{x})\mathbf{W}`, the
+      ``[N R, C]`` sums (what the weight gradient needs) made by :meth:`slot_sum`;
+    * in float32 without gradients: :math:`\mathbf{B}(\mathbf{x}\mathbf{W}_{cat})`, a dense product
+      then a sparse one whose output is only ``[N, C]``.
+
+    A CSR product whose output is ``[N R, C]`` is slow on CPU (it fills, then copies, its output).
+    But a lane slot (target, relation) almost always has at most one edge (on the default scenes
+    80 % of the slots of a batch hold edges, 92 % of those exactly one, and none more than four),
+    so :math:`\mathbf{S}\mathbf{x}` is one row gather (the first edge of every slot, a zero row for
+    an empty slot) plus an ``index_add`` of the few remaining edges: 10x faster at 32 channels,
+    2x at 128, and in any dtype. Products that produce ``[N, C]`` stay sparse; those have no
+    half-precision CPU kernels, so they run in float32 under autocast."""
 
     def __init__(self, matrix: Tensor) -> None:
         self.matrix = matrix
@@ -164,6 +178,7 @@ class LaneAdjacency:
         self.num_relations = matrix.size(0) // max(self.num_nodes, 1)
         self._transposed: Optional[Tensor] = None
         self._by_source: Optional[Tensor] = None
+        self._plan: Optional[tuple] = None
 
     @classmethod
     def build(cls, edge_index: Tensor, relation: Tensor, num_nodes: int, num_relations: int) -> "LaneAdjacency":
@@ -203,21 +218,59 @@ class LaneAdjacency:
             self._by_source = self._csr(rows // r, cols * r + rows % r, values, (self.num_nodes, self.matrix.size(0)))
         return self._by_source
 
+    @property
+    def slot_plan(self):
+        r"""What :meth:`slot_sum` gathers: ``(first, extra_slot, extra_source)``. ``first[s]`` is the
+        source of slot ``s``'s first edge (``N``, a zero row, if it has none); the other edges of a
+        slot are the pairs ``(extra_slot, extra_source)``, an entry of value :math:`v` counted
+        :math:`v` times. ``None`` when the matrix holds values that are not whole counts."""
+        if self._plan is None:
+            m = self.matrix
+            crow, cols, values = m.crow_indices(), m.col_indices(), m.values()
+            counts = values.round()
+            if bool(((counts != values) | (counts < 1)).any()):
+                self._plan = (None,)
+            else:
+                rows, _, _ = self._coo()
+                start = crow[:-1]
+                nonempty = crow[1:] > start
+                first = torch.full((m.size(0),), self.num_nodes, dtype=torch.long, device=m.device)
+                first[nonempty] = cols[start[nonempty]]
+                extra = counts.long() - (torch.arange(cols.numel(), device=m.device) == start[rows]).long()
+                self._plan = (first, torch.repeat_interleave(rows, extra), torch.repeat_interleave(cols, extra))
+        return None if self._plan[0] is None else self._plan
+
+    def slot_sum(self, x: Tensor) -> Tensor:
+        r""":math:`\mathbf{S}\mathbf{x}`, ``[N R, C]``, in ``x``'s dtype (not differentiable: :meth:`sum` is)."""
+        plan = self.slot_plan
+        if plan is None:                           # weighted entries: the CSR product itself
+            with torch.autocast(x.device.type, enabled=False):
+                return torch.sparse.mm(self.matrix, x.float()).to(x.dtype)
+        first, extra_slot, extra_source = plan
+        out = torch.cat([x, x.new_zeros(1, x.size(1))]).index_select(0, first)
+        if extra_slot.numel():
+            out.index_add_(0, extra_slot, x.index_select(0, extra_source))
+        return out
+
     def sum(self, x: Tensor) -> Tensor:
         r""":math:`\mathbf{S}\mathbf{x}`: ``[N R, C]`` per-(target, relation) sums, differentiable in ``x``."""
-        with torch.autocast(x.device.type, enabled=False):
-            return _SparseSum.apply(x.float(), self)
+        return _SlotSum.apply(x, self)
 
     def relation_product(self, x: Tensor, weight: Tensor) -> Tensor:
         """``[N, C_out]``: the relation-weighted neighbour sums; ``weight`` is ``[R * C, C_out]``."""
         n, c = x.shape
-        if torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad):
-            return self.sum(x).view(n, -1) @ weight
+        grad = torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad)
+        dtype = x.dtype
+        if torch.is_autocast_enabled(x.device.type):
+            dtype = torch.get_autocast_dtype(x.device.type)
+        if grad or dtype != torch.float32:
+            x = x.to(dtype)                        # cast the [N, C] input, not the [N R, C] sums
+            return self.sum(x).view(n, -1) @ weight.to(dtype)
         r = self.num_relations
         w_cat = weight.view(r, c, -1).permute(1, 0, 2).reshape(c, -1)          # [C, R * C_out]
-        z = (x @ w_cat.to(x.dtype)).view(n * r, -1)                             # row j R + r: x_j W_r
+        z = (x @ w_cat).view(n * r, -1)                                         # row j R + r: x_j W_r
         with torch.autocast(x.device.type, enabled=False):
-            return torch.sparse.mm(self.by_source, z.float()).to(x.dtype)
+            return torch.sparse.mm(self.by_source, z)
 
 
 def relation_adjacency(edge_index: Tensor, relation: Tensor, num_nodes: int, num_relations: int) -> Tensor:
