@@ -29,6 +29,7 @@ from ffinet_pyg import FFINet, FFINetConfig, FFINetLoss  # noqa: E402
 from ffinet_pyg.data import AV2Dataset  # noqa: E402
 from ffinet_pyg.data.synthetic import write_synthetic_scenario  # noqa: E402
 from ffinet_pyg.runtime import Precision  # noqa: E402
+from ffinet_pyg.train import make_optimizer  # noqa: E402
 
 
 def scenes(args, cfg):
@@ -85,7 +86,7 @@ def main() -> int:
         torch.manual_seed(0)
         model = FFINet(cfg).to(device)
         loss_fn = FFINetLoss(cfg)
-        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+        opt = make_optimizer(model, cfg)            # what train uses (fused Adam on CUDA)
         precision = Precision(amp, device)
 
         def step():

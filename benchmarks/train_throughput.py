@@ -103,7 +103,11 @@ def one_run(root: Path, cache: Path, split: str, name: str, amp: str, workers: i
         autocast = contextlib.nullcontext
     model = FFINet(cfg)
     loss_fn = FFINetLoss(cfg)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    try:                                              # the optimizer train makes, where the checkout has it
+        from ffinet_pyg.train import make_optimizer
+        opt = make_optimizer(model, cfg)
+    except ImportError:
+        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     loader = make_loader(ds, cfg.batch_size, True, 0, Distributed(), workers)
     times = {"data": 0.0, "forward": 0.0, "backward": 0.0}
     done, it = 0, iter(loader)

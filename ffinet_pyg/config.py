@@ -8,6 +8,7 @@ or, where the paper is silent, the value fixed in ``DESIGN.md``. The fields in
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -18,6 +19,15 @@ from typing import Any, Dict, Optional, Tuple, Union
 
 class ConfigError(ValueError):
     """A config value, file or field that cannot be used; the message names it."""
+
+
+@functools.lru_cache(maxsize=None)
+def _field_hints(cls: type) -> Tuple[Tuple[str, Any], ...]:
+    """A dataclass's resolved field annotations (resolving them costs 0.3 ms, and a config is made
+    for every scene a loader reads)."""
+    import typing
+
+    return tuple(typing.get_type_hints(cls).items())
 
 
 def _check_field(name: str, hint: Any, value: Any) -> Any:
@@ -177,9 +187,7 @@ class FFINetConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        import typing
-
-        for f, hint in typing.get_type_hints(type(self)).items():
+        for f, hint in _field_hints(type(self)):
             setattr(self, f, _check_field(f, hint, getattr(self, f)))
 
         def need(ok: bool, message: str) -> None:

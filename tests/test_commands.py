@@ -439,3 +439,29 @@ def test_results_say_what_they_cover(data_root, tmp_path, sample_dir):
                      "--out", tmp_path / "sub")
     assert res.returncode == 0, res.stderr
     assert "appear in more than one scenario folder" in res.stdout and "2 of 2 scenes" in res.stdout
+
+
+def test_fused_adam_takes_the_plain_adam_steps_and_its_state():
+    """train's optimizer is torch's fused Adam on CPU: the same updates as plain Adam (to float
+    rounding), and a checkpoint written by plain Adam (runs before it) resumes into it."""
+    from ffinet_pyg import FFINetConfig
+    from ffinet_pyg.train import make_optimizer
+
+    torch.manual_seed(0)
+    cfg = FFINetConfig(hidden=8)
+    plain_model, fused_model = torch.nn.Linear(5, 3), torch.nn.Linear(5, 3)
+    fused_model.load_state_dict(plain_model.state_dict())
+    plain = torch.optim.Adam(plain_model.parameters(), lr=cfg.lr)
+    fused = make_optimizer(fused_model, cfg)
+    assert fused.defaults["fused"] is True
+    x = torch.randn(16, 5)
+    for step in range(6):
+        for model, opt in ((plain_model, plain), (fused_model, fused)):
+            opt.zero_grad()
+            model(x).square().sum().backward()
+            opt.step()
+        if step == 2:                                   # resume the fused run from plain Adam's state
+            fused = make_optimizer(fused_model, cfg)
+            fused.load_state_dict(plain.state_dict())
+    for a, b in zip(plain_model.parameters(), fused_model.parameters()):
+        torch.testing.assert_close(a, b, atol=2e-5, rtol=1e-4)        # lr 1e-3: 2 % of one step

@@ -15,8 +15,8 @@ whole sequence, so batching never mixes agents).
 
 The 1D CNN holds a sequence as a one-row image in channels-last memory, ``[N, C, 1, L]`` with the
 channels innermost, and convolves with ``conv2d`` and a ``1 x k`` kernel: the same function and the
-same ``nn.Conv1d`` parameters, but oneDNN's 1D convolution in the ``[N, C, L]`` layout was 1.2-2.5x
-slower on CPU (README "Scene cache and training throughput").
+same ``nn.Conv1d`` parameters, but with oneDNN's 1D convolution in the ``[N, C, L]`` layout the
+encoder ran 1.2-1.4x slower on CPU, forward and backward (README "Scene cache and training throughput").
 """
 
 from __future__ import annotations
