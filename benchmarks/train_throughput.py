@@ -11,7 +11,8 @@ paper's model, FFINetConfig() as it is, at the same batch of 16 scenes so that i
 ``--amp`` mode and number of DataLoader workers, a fresh process (so that its peak resident memory
 is its own) trains on the first ``--scenes`` scenes of the split and reports:
 
-* scenes/s over the timed steps (Adam, the full loss), and the split of a step into *data*
+* scenes/s over the timed steps (Adam as ``train`` makes it, fused where the checkout has
+  ``train.make_optimizer``; the full loss), and the split of a step into *data*
   (waiting for the next batch: reading the cache, rebuilding the graph, batching), *forward*
   (model + loss) and *backward* (+ optimizer step);
 * ``load ms/scene``: reading one cached scene and rebuilding its graph, in the main process;
