@@ -33,7 +33,8 @@ from .sim.scenarios import GENERATOR_VERSION
 #: segment). The budget decides how many of the six
 #: epochs run, and the last that fits runs at the decayed learning rate (the paper's step
 #: schedule, shortened; ``train --time-limit``). On 2 cores an epoch of the default data takes
-#: about 3 minutes with its validation, so four fit the 14-minute budget.
+#: 2.5-3.3 minutes with its validation as the machine's speed varies, so four or five fit the
+#: 14-minute budget.
 CPU_PRESET = dict(hidden=32, lane_points=5, actor_channels=(16, 32, 32), batch_size=16, epochs=6, lr_decay_epoch=5)
 #: versioned with the generator (``sim.scenarios.GENERATOR_VERSION``): data of an older generator
 #: under another name is left as it is, never mixed in or overwritten
@@ -46,7 +47,8 @@ RATIO_KEYS = ("minFDE_k6", "brier_minFDE_k6", "minFDE_k1", "avgMinFDE", "avgMinA
 def loader_workers() -> int:
     """DataLoader workers for the main job: one on a machine of two cores or more. Loading and
     rebuilding a scene's graph then overlaps the model's step instead of adding to it (issue 9:
-    data 8 % of a step instead of 16 %, 3.5 % faster on 2 cores); the batches are the same."""
+    data 8 % of a step instead of 16-20 %); the batches are the same. On 2 cores the worker also
+    competes with torch's threads: measured 3.5 % faster than none on one day, as fast on another."""
     return 1 if (os.cpu_count() or 1) >= 2 else 0
 
 

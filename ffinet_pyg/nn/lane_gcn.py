@@ -143,11 +143,9 @@ class _SlotSum(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad: Tensor):
-        g = grad.contiguous()
-        if g.dtype == torch.float32:
-            return torch.sparse.mm(ctx.adj.transposed, g), None
         # sparse products have no half-precision CPU kernels: this one runs in float32
-        return torch.sparse.mm(ctx.adj.transposed, g.float()).to(g.dtype), None
+        # (``.float()`` and ``.to`` are no-ops for a float32 gradient)
+        return torch.sparse.mm(ctx.adj.transposed, grad.contiguous().float()).to(grad.dtype), None
 
 
 class LaneAdjacency:
@@ -178,7 +176,7 @@ class LaneAdjacency:
         self.num_relations = matrix.size(0) // max(self.num_nodes, 1)
         self._transposed: Optional[Tensor] = None
         self._by_source: Optional[Tensor] = None
-        self._plan: Optional[tuple] = None
+        self._plan: Optional[tuple] = None           # () once found unusable (weighted entries)
 
     @classmethod
     def build(cls, edge_index: Tensor, relation: Tensor, num_nodes: int, num_relations: int) -> "LaneAdjacency":
@@ -229,7 +227,7 @@ class LaneAdjacency:
             crow, cols, values = m.crow_indices(), m.col_indices(), m.values()
             counts = values.round()
             if bool(((counts != values) | (counts < 1)).any()):
-                self._plan = (None,)
+                self._plan = ()
             else:
                 rows, _, _ = self._coo()
                 start = crow[:-1]
@@ -238,7 +236,7 @@ class LaneAdjacency:
                 first[nonempty] = cols[start[nonempty]]
                 extra = counts.long() - (torch.arange(cols.numel(), device=m.device) == start[rows]).long()
                 self._plan = (first, torch.repeat_interleave(rows, extra), torch.repeat_interleave(cols, extra))
-        return None if self._plan[0] is None else self._plan
+        return self._plan or None
 
     def slot_sum(self, x: Tensor) -> Tensor:
         r""":math:`\mathbf{S}\mathbf{x}`, ``[N R, C]``, in ``x``'s dtype (not differentiable: :meth:`sum` is)."""
