@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import List, Optional
 
 from .cli import add_config_args, config_from_args, positive_int
-from .data.dataset import default_cache_root, load_scene, process_split
+from .data.dataset import PreprocessError, default_cache_root, load_scene, process_split
 from .data.graph import lane_relation_names
 from .runtime import UserError, check_output_dir
 
@@ -71,7 +71,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     out = cache_root / f"{args.split}-{cfg.scene_key()}"
     try:
         summary = process_split(raw, out, cfg, workers=args.workers, progress=not args.no_progress)
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, PreprocessError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(summary.report())

@@ -15,7 +15,7 @@ from torch.utils.data import DistributedSampler
 from torch_geometric.loader import DataLoader
 
 from .config import FFINetConfig
-from .data.dataset import AV2Dataset
+from .data.dataset import AV2Dataset, PreprocessError
 
 
 class UserError(Exception):
@@ -104,7 +104,7 @@ def open_split(root: str, split: str, cfg: FFINetConfig, cache: Optional[str] = 
         raise UserError(f"split {split!r} not found under {root} (found: {', '.join(have) or 'nothing'})")
     try:
         ds = AV2Dataset(root, split, config=cfg, cache_root=cache, workers=workers, progress=progress)
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, PreprocessError) as exc:
         raise UserError(str(exc)) from None
     if len(ds) == 0:
         failed = ds.failed

@@ -190,3 +190,22 @@ def test_a_second_preprocess_leaves_a_running_one_alone(synthetic_root, monkeypa
         assert "syn-001.pt" in again.failed["syn-001"] and len(again) == 2
     finally:
         alive.kill()
+
+
+def test_a_dead_preprocessing_worker_is_an_error_not_a_hang(synthetic_root, tmp_path):
+    """A worker process that dies (here: every worker, as a script without a ``__main__`` guard
+    makes them, re-running the script on start) ends preprocessing with an error that says what
+    is kept, where ``multiprocessing.Pool`` replaced the dead workers and waited forever."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "no_main_guard.py"
+    script.write_text("import sys\n"
+                      "from ffinet_pyg.data import AV2Dataset, dataset\n"
+                      "dataset.MIN_SCENES_PER_WORKER = 1\n"
+                      f"AV2Dataset({str(synthetic_root)!r}, 'train', workers=2, progress=False)\n")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [os.getcwd(), os.environ.get("PYTHONPATH")])))
+    res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, env=env)
+    assert res.returncode != 0
+    assert "PreprocessError" in res.stderr and "worker process died" in res.stderr
+    assert "a rerun resumes" in res.stderr and "__main__" in res.stderr

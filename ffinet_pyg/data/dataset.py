@@ -121,6 +121,10 @@ def process_scene(scenario_dir: PathLike, cfg: FFINetConfig) -> HeteroData:
     return graph_from_record(process_record(scenario_dir, cfg))
 
 
+class PreprocessError(RuntimeError):
+    """Preprocessing stopped for a reason outside any one scene (a worker process died)."""
+
+
 def _init_worker() -> None:
     torch.set_num_threads(1)
 
@@ -203,10 +207,24 @@ def process_split(raw_dir: PathLike, out_dir: PathLike, cfg: FFINetConfig,
         if workers > 1:
             import multiprocessing as mp
 
+            from concurrent.futures import ProcessPoolExecutor
+            from concurrent.futures.process import BrokenProcessPool
+
+            # an executor, not mp.Pool: a Pool replaces a worker that dies (killed for memory, a
+            # crash in a reader, a calling script without a __main__ guard) and waits forever
             ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
-            with ctx.Pool(workers, initializer=_init_worker) as pool:
-                results = pool.imap_unordered(_process_one, todo, chunksize=8)
-                _collect(results, summary, bar)
+            try:
+                with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker) as pool:
+                    _collect(pool.map(_process_one, todo, chunksize=8), summary, bar)
+            except BrokenProcessPool:
+                bar.close()
+                done = summary.processed + len(summary.failed)
+                raise PreprocessError(
+                    f"{raw_dir}: a preprocessing worker process died after {done} of {len(todo)} scenes "
+                    f"(killed, e.g. for memory, or crashed; from a script, a missing "
+                    f"`if __name__ == \"__main__\":` guard also does this). The {summary.processed} scenes "
+                    f"written are kept in {out_dir} and a rerun resumes; with one worker "
+                    f"(workers=1, --preprocess-workers 1) processing runs in this process") from None
         else:
             _collect(map(_process_one, todo), summary, bar)
         bar.close()
