@@ -6,8 +6,7 @@ and what the scene cache costs on disk.
         [--workers 0 1] [--steps 8]
 
 For each config (``cpu``: the main job's preset of the checkout measured, ``ffinet_pyg.main.CPU_PRESET``
-(hidden 32 in every version; in this one also a narrower ActorNet, 3-point lanes and 2 L2L
-layers); ``paper``: the
+(hidden 32, 5-point lanes, and in this version a narrower ActorNet); ``paper``: the
 paper's model, FFINetConfig() as it is, at the same batch of 16 scenes so that it fits 24 GiB),
 ``--amp`` mode and number of DataLoader workers, a fresh process (so that its peak resident memory
 is its own) trains on the first ``--scenes`` scenes of the split and reports:

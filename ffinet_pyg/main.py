@@ -27,17 +27,17 @@ from typing import List, Optional
 from .cli import nonnegative_int, positive_float, positive_int
 from .sim.scenarios import GENERATOR_VERSION
 
-#: CPU-sized model for the bounded main job: the paper's architecture, narrower and shallower.
-#: Hidden 32; trajectory / future encoder pyramids of 16, 32, 32 channels instead of ActorNet's
-#: 32, 64, 128 (a third of a step at this width); coarse lane nodes, 3 centerline points a segment
-#: (two lane nodes, about 7 m long on the default data, against 3.7 m at 5 points); and 2 L2L
-#: LaneGCN layers in the observation and global fusion modules instead of 4. The last two made a
-#: step 1.5-1.8x faster on the benchmark's scenes and this job 1.3x (issue 9), and were judged on
-#: this job's metrics over two seeds (README, "Main job, the 3-point / 2-layer preset"). The budget decides how many epochs run (the cap of 12 is not reached on 2 cores), and the
-#: last that fits runs at the decayed learning rate (the paper's step schedule, shortened;
-#: ``train --time-limit``).
-CPU_PRESET = dict(hidden=32, lane_points=3, l2l_layers=2, actor_channels=(16, 32, 32), batch_size=16,
-                  epochs=12, lr_decay_epoch=11)
+#: CPU-sized model for the bounded main job: the paper's architecture, narrower (hidden 32, and
+#: trajectory / future encoder pyramids of 16, 32, 32 channels instead of ActorNet's 32, 64, 128,
+#: which were a third of a step at this width) and with coarser lane nodes (5 centerline points a
+#: segment). The budget decides how many of the six
+#: epochs run, and the last that fits runs at the decayed learning rate (the paper's step
+#: schedule, shortened; ``train --time-limit``). On 2 cores an epoch of the default data takes
+#: 2.5-3.3 minutes with its validation as the machine's speed varies, so four or five fit the
+#: 14-minute budget. A variant with 3-point lane segments and 2 L2L layers trains 1.5-1.8x faster
+#: and fits 5-7 epochs, but was not better over three runs (pedestrians worse): README, "Main job,
+#: a 3-point / 2-layer variant".
+CPU_PRESET = dict(hidden=32, lane_points=5, actor_channels=(16, 32, 32), batch_size=16, epochs=6, lr_decay_epoch=5)
 #: versioned with the generator (``sim.scenarios.GENERATOR_VERSION``): data of an older generator
 #: under another name is left as it is, never mixed in or overwritten
 DEFAULT_DATA = Path(f"data/sumo-v{GENERATOR_VERSION}")
@@ -51,8 +51,8 @@ def loader_workers() -> int:
     rebuilding a scene's graph then overlaps the model's step instead of adding to it (issue 9:
     data 8-13 % of a step instead of 19-26 %); the batches are the same. On 2 cores the worker also
     competes with torch's threads. Measured in this job: 3.5 % faster than none on one day, as fast
-    on another; with the 3-point / 2-layer preset, over the first epoch, 29.5 and 27.2 scenes/s
-    (two seeds) against 24.9 without a worker, run later in the same session.
+    on another; with the 3-point / 2-layer variant (README), over the first epoch, 29.5 and 27.2
+    scenes/s (two seeds) against 24.9 without a worker, run later in the same session.
     ``benchmarks/train_throughput.py``'s short epochs of 8 batches favour none (38.4 against 29.5)."""
     return 1 if (os.cpu_count() or 1) >= 2 else 0
 
