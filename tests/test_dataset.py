@@ -200,8 +200,7 @@ def test_a_dead_preprocessing_worker_is_an_error_not_a_hang(synthetic_root, tmp_
     import sys
 
     script = tmp_path / "no_main_guard.py"
-    script.write_text("import sys\n"
-                      "from ffinet_pyg.data import AV2Dataset, dataset\n"
+    script.write_text("from ffinet_pyg.data import AV2Dataset, dataset\n"
                       "dataset.MIN_SCENES_PER_WORKER = 1\n"
                       f"AV2Dataset({str(synthetic_root)!r}, 'train', workers=2, progress=False)\n")
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [os.getcwd(), os.environ.get("PYTHONPATH")])))
