@@ -49,8 +49,16 @@ def machine() -> Dict[str, object]:
     with contextlib.suppress(OSError, StopIteration):   # /proc/cpuinfo is Linux only
         with open("/proc/cpuinfo") as f:
             cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    # the instruction sets that decide float32 and bf16 speed: machines of the same name differ
+    # (sessions of this project got Xeons with and without AMX, 1.5-2x apart in float32)
+    features = {}
+    caps = getattr(torch.cpu, "get_capabilities", None)
+    with contextlib.suppress(Exception):
+        have = caps() if caps else {}
+        features = {k: bool(have[k]) for k in ("avx2", "avx512_f", "avx512_vnni", "avx512_bf16", "amx_bf16")
+                    if k in have}
     return {"date": datetime.date.today().isoformat(), "cpu": cpu, "cores": os.cpu_count(),
-            "python": platform.python_version(), "torch": torch.__version__,
+            "cpu_features": features, "python": platform.python_version(), "torch": torch.__version__,
             "torch_threads": torch.get_num_threads()}
 
 

@@ -9,8 +9,10 @@ package). On a machine without CUDA it says so and exits 0 having done nothing: 
 package needs a GPU.
 
 Per ``--amp`` mode: one warm-up step, then ``--steps`` timed training steps (forward + loss +
-backward + Adam) of the same batch, CUDA-synchronized; ``torch.cuda.max_memory_allocated``; and a
-forward split by the model's top-level modules with CUDA events around each (forward hooks).
+backward + Adam) of the same batch, CUDA-synchronized; ``torch.cuda.max_memory_allocated``; a
+forward split by the model's top-level modules with CUDA events around each (forward hooks); and
+the forward evaluate and predict run (``Precision.inference_model``: under bf16 the weights cast
+once, no autocast; the model is cast in place, so it comes last).
 """
 
 from __future__ import annotations
@@ -114,14 +116,25 @@ def main() -> int:
             torch.cuda.synchronize()
             forward_ms = 1e3 * (time.perf_counter() - t)
         split = module_split(model, batch, precision)
+        # evaluate / predict's path: under bf16 the weights are cast once and no autocast runs
+        infer = precision.inference_model(model)
+        with torch.no_grad(), precision.forward_context(infer):
+            infer(batch)                                  # warm-up of the cast model
+            torch.cuda.synchronize()
+            t = time.perf_counter()
+            infer(batch)
+            torch.cuda.synchronize()
+            inference_ms = 1e3 * (time.perf_counter() - t)
         results.append({"amp": precision.amp, "step_s": seconds, "scenes_per_s": args.batch / seconds,
-                        "forward_ms": forward_ms, "loss": float(loss),
+                        "forward_ms": forward_ms, "inference_forward_ms": inference_ms, "loss": float(loss),
                         "peak_gpu_mib": torch.cuda.max_memory_allocated() / 2 ** 20, "module_ms": split})
         print(f"amp={amp}: {args.batch / seconds:.1f} scenes/s, peak {results[-1]['peak_gpu_mib']:.0f} MiB", flush=True)
     print_table(f"Paper model on {torch.cuda.get_device_name()}: batch of {args.batch} ({source}), "
                 f"{batch['agent'].num_nodes} agents, {batch['lane'].num_nodes} lane nodes",
-                ["amp", "train scenes/s", "s/step", "forward ms (eval)", "peak GPU MiB", "final loss"],
-                [[r["amp"], r["scenes_per_s"], r["step_s"], r["forward_ms"], r["peak_gpu_mib"], r["loss"]]
+                ["amp", "train scenes/s", "s/step", "forward ms (eval, autocast)", "forward ms (evaluate's path)",
+                 "peak GPU MiB", "final loss"],
+                [[r["amp"], r["scenes_per_s"], r["step_s"], r["forward_ms"], r["inference_forward_ms"],
+                  r["peak_gpu_mib"], r["loss"]]
                  for r in results])
     names = list(results[0]["module_ms"])
     print_table("Forward time per module (ms, CUDA events)", ["module"] + [r["amp"] for r in results],

@@ -16,7 +16,9 @@ is its own) trains on the first ``--scenes`` scenes of the split and reports:
   (waiting for the next batch: reading the cache, rebuilding the graph, batching), *forward*
   (model + loss) and *backward* (+ optimizer step);
 * ``load ms/scene``: reading one cached scene and rebuilding its graph, in the main process;
-* forward latency at batch 1 (eval, no grad), median over 10 scenes;
+* forward latency at batch 1 (eval, no grad), median over 10 scenes; with ``--amp bf16``, as
+  evaluate and predict run it (``Precision.inference_model``: bf16 weights, no autocast) where the
+  checkout has it, else under autocast;
 * peak RSS, and the cache's bytes per scene.
 
 ``--malloc keep`` (default) runs each child under the allocator setting the commands use
@@ -139,12 +141,17 @@ def one_run(root: Path, cache: Path, split: str, name: str, amp: str, workers: i
 
     model.eval()
     latency = []
+    forward_context = lambda: autocast()        # noqa: E731
+    if amp != "off" and hasattr(precision, "inference_model"):
+        # what evaluate / predict run where the checkout has it: weights cast once, no autocast
+        model = precision.inference_model(model)
+        forward_context = lambda: precision.forward_context(model)   # noqa: E731
     with torch.no_grad():
         from torch_geometric.data import Batch
         for i in range(11):
             one = Batch.from_data_list([ds[i % len(ds)]])
             t = time.perf_counter()
-            with autocast():
+            with forward_context():
                 model(one)
             if i:                                      # the first call warms up
                 latency.append(1e3 * (time.perf_counter() - t))

@@ -40,6 +40,13 @@ nonnegative_int = _number(int, 0, True)
 positive_float = _number(float, 0, False)
 
 
+def workers_count(text: str) -> Optional[int]:
+    """``--workers``: ``auto`` (None: :func:`~ffinet_pyg.runtime.loader_workers` decides) or a count >= 0."""
+    if text.strip().lower() == "auto":
+        return None
+    return nonnegative_int(text)
+
+
 def add_config_args(parser: argparse.ArgumentParser) -> None:
     """``--config FILE`` and ``--<field> VALUE`` for every :class:`FFINetConfig` field."""
     parser.add_argument("--config", type=str, default=None,

@@ -23,14 +23,14 @@ import torch
 
 from .baselines import ConstantVelocity
 from .checkpoint import CheckpointError, config_differences, load_checkpoint, load_model_state
-from .cli import add_config_args, config_from_args, given_config_fields, nonnegative_int, positive_int
+from .cli import add_config_args, config_from_args, given_config_fields, positive_int, workers_count
 from .config import DECODE_FIELDS, FFINetConfig
 from .data.dataset import atomic_write_text
 from .data.errors import SceneError
 from .metrics import ForecastMetrics, GroupBreakdown, format_breakdown
 from .model import FFINet
 from .runtime import (Distributed, Precision, UserError, add_speed_args, check_output_file, split_coverage, add_threads_arg, configure_threads,
-                      make_loader, maybe_compile, open_split, pick_device)
+                      loader_workers, make_loader, maybe_compile, open_split, pick_device)
 
 
 @torch.no_grad()
@@ -38,7 +38,8 @@ def evaluate_model(model: torch.nn.Module, loader, device: torch.device, progres
                    desc: str = "evaluate", breakdown: Optional[GroupBreakdown] = None,
                    precision: Optional[Precision] = None) -> Dict[str, float]:
     """Metrics of ``model`` over every batch of ``loader`` (and the per-group ``breakdown``, if given),
-    its forward under ``precision``'s autocast when given; metrics are always float32."""
+    its forward in ``precision``'s :meth:`~ffinet_pyg.runtime.Precision.forward_context` when given
+    (autocast, or nothing for a model already cast to bf16); metrics are always float32."""
     import contextlib
 
     from tqdm import tqdm
@@ -47,7 +48,7 @@ def evaluate_model(model: torch.nn.Module, loader, device: torch.device, progres
     metrics = ForecastMetrics()
     for batch in tqdm(loader, desc=desc, unit="batch", disable=not progress, dynamic_ncols=True, leave=False):
         batch = batch.to(device)
-        with precision.autocast() if precision is not None else contextlib.nullcontext():
+        with precision.forward_context(model) if precision is not None else contextlib.nullcontext():
             out = model(batch)
         out = out.float()
         metrics.update(out.traj, out.prob, batch)
@@ -112,7 +113,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     src.add_argument("--baseline", choices=["constant-velocity"], help="evaluate a reference predictor only")
     parser.add_argument("--out", default=None, help="metrics JSON to write")
     parser.add_argument("--eval-batch-size", type=positive_int, default=16, help="scenes a forward pass")
-    parser.add_argument("--workers", type=nonnegative_int, default=0, help="data loader worker processes")
+    parser.add_argument("--workers", type=workers_count, default=None,
+                        help="data loader worker processes, or auto (the default: on CUDA one per free core up to 8; "
+                             "none on CPU)")
     parser.add_argument("--cache", default=None, help="scene cache root (default: see AV2Dataset)")
     parser.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ... (default: CUDA when present)")
     parser.add_argument("--breakdown", action="store_true",
@@ -133,11 +136,12 @@ def main(argv: Optional[List[str]] = None) -> int:
         precision = Precision(args.amp, device)
         if args.checkpoint:
             model, cfg, state = model_from_checkpoint(args.checkpoint, device, given, fields)
-            model = maybe_compile(model, args.compile)
+            model = maybe_compile(precision.inference_model(model), args.compile)
         else:
             model, cfg = None, given or FFINetConfig()
-        ds = open_split(args.data_root, args.split, cfg, args.cache, workers=max(1, args.workers))
-        loader = make_loader(ds, args.eval_batch_size, False, 0, Distributed(), args.workers)
+        workers = loader_workers(args.workers, device)
+        ds = open_split(args.data_root, args.split, cfg, args.cache, workers=max(1, workers))
+        loader = make_loader(ds, args.eval_batch_size, False, 0, Distributed(), workers)
         configure_threads(args.threads)
         groups: Dict[str, GroupBreakdown] = {}
         new_groups = lambda: GroupBreakdown(cfg.cls_threshold, cfg.cls_ignore) if args.breakdown else None  # noqa: E731

@@ -123,8 +123,9 @@ class FFINet(nn.Module):
         e_v_lane = self.lane_encoder(lane, l2l.edge_index, l2l.relation, **lane_graph)  # e^v_ξ
         e_agent, e_lane = e_v, e_v_lane
         if cfg.use_current_positions:
-            z_agent = self.agent_position_encoder(agent.pos / cfg.position_scale)      # z^p_i
-            z_lane = self.lane_position_encoder(lane.pos / cfg.position_scale)         # z^p_ξ
+            dtype = self.agent_position_encoder.lin1.weight.dtype
+            z_agent = self.agent_position_encoder((agent.pos / cfg.position_scale).to(dtype))  # z^p_i
+            z_lane = self.lane_position_encoder((lane.pos / cfg.position_scale).to(dtype))     # z^p_ξ
             p_agent, p_lane = self.current_fusion(z_agent, z_lane, data)               # e^p
             e_agent, e_lane = e_agent + p_agent, e_lane + p_lane                       # Eq. 9
         o_agent, o_lane = self.observation(e_agent, e_lane, data, **lane_graph)       # Eq. 10

@@ -20,11 +20,11 @@ import numpy as np
 import torch
 
 from .checkpoint import CheckpointError
-from .cli import add_inference_args, nonnegative_int, positive_int
+from .cli import add_inference_args, positive_int, workers_count
 from .data.av2_reader import FOCAL_TRACK, SCORED_TRACK
 from .evaluate import model_from_checkpoint
 from .runtime import (Distributed, Precision, UserError, add_speed_args, check_output_dir, split_coverage, add_threads_arg, configure_threads,
-                      make_loader, maybe_compile, open_split, pick_device)
+                      loader_workers, make_loader, maybe_compile, open_split, pick_device)
 
 SINGLE_FILE = "single_agent_submission.parquet"
 MULTI_FILE = "multi_agent_submission.parquet"
@@ -42,7 +42,7 @@ def collect_predictions(model, loader, device, progress: bool = True, precision:
     seen: Dict[str, int] = {}
     for batch in tqdm(loader, desc="predict", unit="batch", disable=not progress, dynamic_ncols=True):
         batch = batch.to(device)
-        with precision.autocast() if precision is not None else contextlib.nullcontext():
+        with precision.forward_context(model) if precision is not None else contextlib.nullcontext():
             out = model(batch)
         out = out.float()
         city = out.to_city(batch).cpu().numpy()                    # [N, K, T_p, 2]
@@ -89,7 +89,9 @@ def main(argv: Optional[List[str]] = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_inference_args(parser, "test", "folder for the two submission files")
     parser.add_argument("--eval-batch-size", type=positive_int, default=16)
-    parser.add_argument("--workers", type=nonnegative_int, default=0)
+    parser.add_argument("--workers", type=workers_count, default=None,
+                        help="data loader worker processes, or auto (the default: on CUDA one per free core up to 8; "
+                             "none on CPU)")
     add_speed_args(parser)
     add_threads_arg(parser)
     args = parser.parse_args(argv)
@@ -98,12 +100,13 @@ def main(argv: Optional[List[str]] = None) -> int:
         check_output_dir(args.out)
         model, cfg, _ = model_from_checkpoint(args.checkpoint, device, mode_ranking=args.mode_ranking)
         precision = Precision(args.amp, device)
-        model = maybe_compile(model, args.compile)
+        model = maybe_compile(precision.inference_model(model), args.compile)
         if cfg.num_future_steps != 60 or cfg.num_modes != 6:
             raise UserError(f"Argoverse 2 submissions need 60 future steps and 6 modes; the checkpoint has "
                             f"{cfg.num_future_steps} and {cfg.num_modes}")
-        ds = open_split(args.data_root, args.split, cfg, args.cache, workers=max(1, args.workers))
-        loader = make_loader(ds, args.eval_batch_size, False, 0, Distributed(), args.workers)
+        workers = loader_workers(args.workers, device)
+        ds = open_split(args.data_root, args.split, cfg, args.cache, workers=max(1, workers))
+        loader = make_loader(ds, args.eval_batch_size, False, 0, Distributed(), workers)
         configure_threads(args.threads)
         single, multi = collect_predictions(model, loader, device, precision=precision)
         paths = write_submissions(single, multi, Path(args.out))

@@ -142,6 +142,23 @@ def make_loader(ds, batch_size: int, shuffle: bool, seed: int, dist_info: Distri
                       persistent_workers=workers > 0, pin_memory=torch.cuda.is_available())
 
 
+def loader_workers(requested: Optional[int], device: torch.device, processes: int = 1) -> int:
+    """DataLoader worker processes for ``--workers`` (None: ``auto``).
+
+    ``auto`` on CUDA: one per free core, up to 8, leaving one core per process for the main loop
+    (``processes``: a torchrun job's processes on this machine). A scene takes milliseconds of CPU
+    to read and rebuild its graph (6.5 ms at the CPU preset, README "Scene cache and training
+    throughput"), so one process alone would spend a batch of 32 paper-config scenes' loading time
+    on the CPU while the GPU waits. ``auto`` on CPU: none, as the commands always had; the cores run
+    torch's threads (the main job asks for one worker, measured faster there)."""
+    if requested is not None:
+        return requested
+    if device.type != "cuda":
+        return 0
+    cores = (os.cpu_count() or 1) // max(1, processes)
+    return max(1, min(8, cores - 1))
+
+
 # ------------------------------------------------------------ speed options
 #: ``--amp`` values: no autocast, bfloat16 autocast (CPU and CUDA), float16 autocast with loss
 #: scaling (CUDA; on CPU it falls back to bfloat16, which needs no scaling).
@@ -151,11 +168,32 @@ AMP_MODES = ("off", "bf16", "fp16")
 def add_speed_args(parser) -> None:
     """``--amp`` and ``--compile``, shared by train, evaluate and predict."""
     parser.add_argument("--amp", choices=AMP_MODES, default="off",
-                        help="mixed precision: bf16 or fp16 autocast (fp16 needs CUDA; on CPU it falls back "
-                             "to bf16). Losses, metrics and the sparse lane aggregation stay float32")
+                        help="reduced precision: train runs under bf16 or fp16 autocast (fp16 needs CUDA; on "
+                             "CPU it falls back to bf16); evaluate and predict with bf16 cast the weights to "
+                             "bf16 once and run without autocast. Losses, metrics, geometry and trajectory "
+                             "sums stay float32")
     parser.add_argument("--compile", action="store_true",
                         help="torch.compile the model (dynamic shapes); if compiling fails the command "
                              "says so and runs the model as it is")
+
+
+def native_bf16(device: torch.device) -> Optional[bool]:
+    """Whether ``device`` computes in bf16 natively: a CUDA GPU that supports it, a CPU with
+    AVX512-BF16 or AMX. Without it torch emulates bf16 products through float32 conversions: on a
+    Xeon with AVX-512 but neither, a ``[1700, 128] x [128, 1792]`` product took 25.5 ms in bf16
+    against 8.6 ms in float32 (2026-12-16), where AMX made it 7x faster than float32. None where
+    torch cannot say."""
+    if device.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    if device.type != "cpu":
+        return None
+    checks = [getattr(torch.cpu, name, None) for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")]
+    if any(c is None for c in checks):
+        return None
+    try:
+        return any(bool(c()) for c in checks)
+    except RuntimeError:
+        return None
 
 
 class Precision:
@@ -169,10 +207,34 @@ class Precision:
             amp = "bf16"
         self.amp, self.device = amp, device
         self.dtype = {"bf16": torch.bfloat16, "fp16": torch.float16}.get(amp)
+        if amp == "bf16" and native_bf16(device) is False:
+            print(f"note: this {device.type.upper()} has no native bf16 arithmetic (on CPU: AVX512-BF16 or AMX); "
+                  "--amp bf16 is emulated here and runs slower than float32", flush=True)
         self.scaler = torch.amp.GradScaler(device.type, enabled=amp == "fp16")
 
     def autocast(self):
         return torch.autocast(self.device.type, dtype=self.dtype or torch.float32, enabled=self.dtype is not None)
+
+    def inference_model(self, model: torch.nn.Module) -> torch.nn.Module:
+        """``model`` as evaluate and predict run it. Under bf16 its weights are cast to bf16 once,
+        in place, and its forward runs without autocast: the model's inputs are cast where they
+        enter (geometry stays float32 until it is relative) and trajectories are summed in float32.
+        Autocast instead recasts every weight in every forward and runs norms in float32, which made
+        a batch-1 forward on CPU slower than float32 (README "Scene cache and training throughput").
+        fp16 keeps autocast (its norms need float32); no amp returns the model as it is."""
+        if self.amp == "bf16":
+            return model.to(torch.bfloat16)
+        return model
+
+    def forward_context(self, model: torch.nn.Module):
+        """The context a forward of ``model`` runs in: none when its weights are already in this
+        precision's dtype (:meth:`inference_model`), else :meth:`autocast`."""
+        import contextlib
+
+        param = next(model.parameters(), None)
+        if self.dtype is not None and param is not None and param.dtype == self.dtype:
+            return contextlib.nullcontext()
+        return self.autocast()
 
 
 class CompiledModel(torch.nn.Module):

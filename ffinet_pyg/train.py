@@ -35,7 +35,7 @@ from torch.nn.parallel import DistributedDataParallel
 
 from .checkpoint import (CheckpointError, config_differences, load_checkpoint, load_model_state, save_checkpoint,
                          set_rng_state)
-from .cli import (add_config_args, config_from_args, given_config_fields, nonnegative_int, positive_float,
+from .cli import (add_config_args, config_from_args, given_config_fields, positive_float, workers_count,
                   positive_int)
 from .config import ConfigError, FFINetConfig
 from .data.dataset import atomic_write_text
@@ -44,7 +44,7 @@ from .evaluate import evaluate_model
 from .losses import FFINetLoss
 from .model import FFINet
 from .runtime import (Distributed, Precision, UserError, add_speed_args, check_output_dir, add_threads_arg, configure_threads,
-                      make_loader, maybe_compile, open_split, pick_device)
+                      loader_workers, make_loader, maybe_compile, open_split, pick_device)
 
 LOSS_KEYS = ("total", "reg", "end", "cls", "init", "joint")
 #: the validation metric that picks ``best.pt``: the paper's headline metric.
@@ -172,8 +172,9 @@ class Trainer:
             raise UserError("process 0 could not open the data (its message says why); stopping")
         if not self.dist.is_main:
             open_splits(1, False)
-        self.train_loader = make_loader(self.train_set, cfg.batch_size, True, cfg.seed, self.dist, a.workers)
-        self.val_loader = (make_loader(self.val_set, max(1, a.eval_batch_size), False, 0, Distributed(), a.workers)
+        workers = loader_workers(a.workers, self.device, self.dist.world_size)
+        self.train_loader = make_loader(self.train_set, cfg.batch_size, True, cfg.seed, self.dist, workers)
+        self.val_loader = (make_loader(self.val_set, max(1, a.eval_batch_size), False, 0, Distributed(), workers)
                            if self.val_set is not None else None)
 
     # ---------------------------------------------------------------- training
@@ -372,7 +373,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--val-split", default="val", help="validated after every epoch when it exists")
     parser.add_argument("--out", required=True, help="run folder: checkpoints and logs")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from last.pt")
-    parser.add_argument("--workers", type=nonnegative_int, default=0, help="data loader worker processes")
+    parser.add_argument("--workers", type=workers_count, default=None,
+                        help="data loader worker processes, or auto (the default: on CUDA one per free core up "
+                             "to 8, so that loading does not starve the GPU; none on CPU)")
     parser.add_argument("--preprocess-workers", type=positive_int, default=os.cpu_count() or 1)
     parser.add_argument("--eval-batch-size", type=positive_int, default=16)
     parser.add_argument("--cache", default=None, help="scene cache root (default: see AV2Dataset)")

@@ -109,6 +109,26 @@ def test_lane_topology_equals_reference(sample_files):
         assert as_pairs(got["edge_index"][:, got["relation"] == r]) == ref[name], name
 
 
+@pytest.mark.parametrize("n", [1, 2, 4, 9])
+def test_dilated_lane_edges_equal_a_breadth_first_walk_on_branching_cyclic_graphs(n):
+    """The dilated pre / suc edges come from segment-level joins (not node-level matrix powers): on
+    random segment graphs with forks, merges, cycles, a self-loop, repeated successor pairs and
+    segments of 1 to 9 nodes, they equal a breadth-first walk of the node graph at every dilation."""
+    rng = np.random.default_rng(n)
+    num_seg = 14
+    pairs = rng.integers(0, num_seg, size=(20, 2))
+    successor = np.concatenate([pairs, pairs[:3], [[5, 5]]]).astype(np.int64)       # repeats, a self-loop
+    left = np.where(rng.random(num_seg) < 0.3, rng.integers(0, num_seg, num_seg), -1)
+    right = np.full(num_seg, -1)
+    pos = torch.as_tensor(rng.normal(size=(num_seg * n, 2)), dtype=torch.float32)
+    dilations = (1, 2, 3, 4, 8, 16, 32)
+    got = lane_topology(successor, left, right, pos, n, dilations)
+    ref = brute_lane_topology(successor, left, right, pos, n, dilations)
+    for r, name in enumerate(lane_relation_names(dilations)):
+        assert as_pairs(got["edge_index"][:, got["relation"] == r]) == ref[name], name
+    assert sum(len(v) for v in ref.values()) == got["edge_index"].size(1)             # no repeated edge
+
+
 def test_scene_graph_edges_and_relative_features(synthetic_root):
     data = process_scene(synthetic_root / "train" / "syn-000", CFG)
     a, ln = data["agent"], data["lane"]

@@ -30,7 +30,6 @@ import math
 from typing import Dict, List, Optional, Sequence
 
 import numpy as np
-import scipy.sparse as sp
 import torch
 from torch import Tensor
 from torch_geometric.data import HeteroData
@@ -158,22 +157,9 @@ def lane_topology(successor: np.ndarray, left_neighbor: np.ndarray, right_neighb
     n = nodes_per_segment
     num_seg = len(left_neighbor)
     num_nodes = num_seg * n
-    chain = (np.arange(num_seg)[:, None] * n + np.arange(n - 1)[None]).ravel()
-    u = np.concatenate([chain, successor[:, 0] * n + n - 1])
-    v = np.concatenate([chain + 1, successor[:, 1] * n])
-    adj = sp.csr_matrix((np.ones(len(u), dtype=bool), (u, v)), shape=(num_nodes, num_nodes))
-
-    powers = {1: adj}
-    def power(d: int) -> sp.csr_matrix:  # noqa: E306  (binary exponentiation, cached)
-        if d not in powers:
-            half = power(d // 2)
-            powers[d] = half @ half if d % 2 == 0 else half @ half @ adj
-        return powers[d]
-
     pre, suc = [], []
-    for d in dilations:
-        coo = power(d).tocoo()                  # (u, v): v is d steps after u
-        uv = torch.as_tensor(np.stack([coo.row, coo.col]), dtype=torch.long)
+    for uv in _dilated_successors(np.asarray(successor, dtype=np.int64).reshape(-1, 2), num_seg, n, dilations):
+        uv = torch.as_tensor(uv, dtype=torch.long)   # (u, v): v is d steps after u
         pre.append(uv)                          # u -> v: predecessor message
         suc.append(uv.flip(0))                  # v -> u: successor message
     if neighbor_filter:
@@ -191,6 +177,46 @@ def lane_topology(successor: np.ndarray, left_neighbor: np.ndarray, right_neighb
     key = (edge_index[1] * len(parts) + relation) * max(num_nodes, 1) + edge_index[0]
     order = torch.argsort(key)
     return dict(edge_index=edge_index[:, order], relation=relation[order])
+
+
+def _dilated_successors(successor: np.ndarray, num_seg: int, n: int, dilations: Sequence[int]) -> List[np.ndarray]:
+    r"""For each ``d`` of ``dilations``, the node pairs ``[2, E_d]`` ``(u, v)`` with a path of exactly
+    ``d`` steps from ``u`` to ``v`` in the node-level successor graph: LaneGCN's matrix powers
+    :math:`A^d`, without forming them.
+
+    Every segment has ``n`` nodes, chained, and its last node leads to the first node of each
+    successor segment, so a ``d``-step path from node ``k`` of segment ``s`` crosses exactly
+    :math:`q = \lfloor (k + d) / n \rfloor` segment boundaries and ends at node :math:`k + d - qn` of
+    a segment ``t`` that ``s`` reaches in exactly ``q`` segment steps. The node pairs are therefore
+    the segment pairs of the ``q``-step reach (a few joins over the segment successor lists, which
+    are tens of times smaller than the node graph) times the offsets ``k`` that give each ``q``.
+    Scipy's sparse products did the same at the node level in 7-13 ms a scene, mostly per-call
+    overhead; this is a handful of numpy calls (``tests/test_graph.py`` holds both to a
+    breadth-first reference)."""
+    d_max = max(dilations, default=0)
+    q_max = (n - 1 + d_max) // n
+    # the segment successor lists as CSR (duplicates kept: the reach below is made unique)
+    order = np.argsort(successor[:, 0], kind="stable")
+    nxt = successor[order, 1]
+    ptr = np.zeros(num_seg + 1, dtype=np.int64)
+    np.cumsum(np.bincount(successor[:, 0], minlength=num_seg), out=ptr[1:])
+    reach = [np.arange(num_seg, dtype=np.int64) * (num_seg + 1)]    # q = 0: (s, s) as s * num_seg + t
+    for _ in range(q_max):
+        s, x = np.divmod(reach[-1], num_seg)
+        count = ptr[x + 1] - ptr[x]
+        flat = np.repeat(ptr[x] - np.cumsum(count) + count, count) + np.arange(count.sum())
+        reach.append(np.unique(np.repeat(s, count) * num_seg + nxt[flat]))
+    out = []
+    for d in dilations:
+        parts = []
+        for q in range((d // n), min(q_max, (n - 1 + d) // n) + 1):
+            k = np.arange(max(0, q * n - d), min(n - 1, (q + 1) * n - 1 - d) + 1)   # offsets with this q
+            if len(k) == 0 or len(reach[q]) == 0:
+                continue
+            s, t = np.divmod(reach[q], num_seg)
+            parts.append(np.stack([(s[:, None] * n + k[None]).ravel(), (t[:, None] * n + k[None] + d - q * n).ravel()]))
+        out.append(np.concatenate(parts, 1) if parts else np.empty((2, 0), dtype=np.int64))
+    return out
 
 
 def _nearest_side_edges(nb: np.ndarray, lane_pos: Tensor, n: int) -> Tensor:

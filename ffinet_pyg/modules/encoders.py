@@ -105,7 +105,7 @@ class TrajectoryEncoder(nn.Module):
 
     def forward(self, seq: Tensor) -> Tensor:
         """``seq``: ``[N, num_steps, in_channels]`` -> ``[N, hidden]``."""
-        x = as_rows(seq)                                       # [N, in_channels, 1, num_steps]
+        x = as_rows(seq.to(self.temporal.weight.dtype))        # [N, in_channels, 1, num_steps]
         levels = []
         for group in self.groups:
             x = group(x)
@@ -145,6 +145,6 @@ class LaneVectorEncoder(nn.Module):
 
     def forward(self, lane, edge_index: Tensor, relation: Tensor, edge_sum: Optional[Tensor] = None,
                 adj: Optional[Tensor] = None) -> Tensor:
-        x = (self.vector(lane.x) + self.lane_type(lane.lane_type) + self.intersection(lane.is_intersection.long())
+        x = (self.vector(lane.x.to(self.lane_type.weight.dtype)) + self.lane_type(lane.lane_type) + self.intersection(lane.is_intersection.long())
              + self.left_mark(lane.left_mark) + self.right_mark(lane.right_mark) + self.turn(lane.turn))
         return self.gcn(torch.relu(x), edge_index, relation, edge_sum=edge_sum, adj=adj)

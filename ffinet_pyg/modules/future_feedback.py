@@ -49,7 +49,8 @@ class FutureFeedback(nn.Module):
         self.feedforward = RelativeInteraction(hidden, hidden, **block) if feedforward else None
 
     def initial_prediction(self, e_v: Tensor) -> Tensor:
-        return self.initial(e_v).view(-1, self.num_future_steps, 2).cumsum(1)
+        # the running sum in float32 whatever the model's dtype (positions reach tens of metres)
+        return self.initial(e_v).float().view(-1, self.num_future_steps, 2).cumsum(1)
 
     def forward(self, e_v: Tensor, o: Tensor, data) -> Tuple[Tensor, Tensor]:
         init = self.initial_prediction(e_v)

@@ -75,7 +75,7 @@ class MultiModalPredictor(nn.Module):
         if self.input_norm is not None:
             g = self.input_norm(g)
         traj = torch.stack([b(g) for b in self.branches], 1).view(g.size(0), self.num_modes, self.num_future_steps, 2)
-        traj = traj.cumsum(2)
-        end = self.endpoint(traj[:, :, -1].detach() / self.endpoint_scale)   # [N, K, H]
+        traj = traj.float().cumsum(2)                         # positions in float32 whatever the dtype
+        end = self.endpoint((traj[:, :, -1].detach() / self.endpoint_scale).to(g.dtype))   # [N, K, H]
         score = self.score(torch.cat([end, g.unsqueeze(1).expand(-1, self.num_modes, -1)], -1)).squeeze(-1)
         return traj, score

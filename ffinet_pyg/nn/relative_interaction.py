@@ -118,7 +118,8 @@ class RelativeInteraction(MessagePassing):
             angle = torch.stack([torch.cos(rel_heading), torch.sin(rel_heading)], -1)
             if self.pos_scale != 1.0:
                 rel_pos = rel_pos / self.pos_scale
-            edge_attr = torch.relu(self.pos_mlp(rel_pos) + self.angle_mlp(angle))
+            dtype = self.dst_mlp[0].weight.dtype        # geometry in float32, cast once it is relative
+            edge_attr = torch.relu(self.pos_mlp(rel_pos.to(dtype)) + self.angle_mlp(angle.to(dtype)))
 
         h_dst = self.dst_mlp(x_dst)                                 # MLP^2(e_i), once per node
         # First Linear of the message MLP^1, split by input: [edge | MLP^2(e_i) | e_j].
