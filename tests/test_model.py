@@ -371,3 +371,33 @@ def test_trajectory_encoder_equals_the_plain_1d_actornet(steps, channels):
     ref = torch.autograd.grad(want, [b, *enc.parameters()], g)
     for x, y in zip(grads, ref):
         torch.testing.assert_close(x, y, atol=1e-4, rtol=1e-4)
+
+
+def test_every_norm_normalizes_the_last_dimension_and_the_model_trains_with_it(synthetic_root):
+    """``norm`` = group / batch on ``[..., C]`` features of any rank equal torch's norm on the rows
+    ``[M, C]`` (the score head's ``[N, K, C]`` once made BatchNorm1d take the K modes for channels
+    and the model fail), keep the norm's own parameter names (checkpoints load), and a whole model
+    runs forward and backward with each norm."""
+    from torch import nn
+
+    from ffinet_pyg.nn.mlp import make_norm
+
+    torch.manual_seed(0)
+    x = torch.randn(5, 6, 8)
+    for name, ref in (("group", nn.GroupNorm(1, 8)), ("batch", nn.BatchNorm1d(8)), ("layer", nn.LayerNorm(8))):
+        norm = make_norm(name, 8)
+        assert set(norm.state_dict()) == set(ref.state_dict()), name
+        norm.load_state_dict(ref.state_dict())
+        torch.testing.assert_close(norm(x), ref(x.reshape(-1, 8)).view(5, 6, 8))
+        torch.testing.assert_close(norm(x[:, 0]), ref(x[:, 0]))
+    graphs = [process_scene(p, CFG) for p in sorted((synthetic_root / "train").iterdir())[:2]]
+    for name in ("group", "batch"):
+        cfg = dataclasses.replace(CFG, hidden=16, actor_channels=(8, 16, 16), norm=name)
+        model = FFINet(cfg)
+        batch = batch_of(graphs)
+        loss = FFINetLoss(cfg)(model(batch), batch)["total"]
+        loss.backward()
+        assert torch.isfinite(loss) and all(p.grad is not None for p in model.predictor.score.parameters())
+        model.eval()
+        with torch.no_grad():
+            assert torch.isfinite(model(batch).traj).all()

@@ -7,7 +7,8 @@ r"""The paper's MLP blocks (Sec. III-C to III-E).
 
 The norm is chosen by name: ``"layer"`` (LayerNorm; for ``[N, C]`` features the same as
 LaneGCN's ``GroupNorm(1, C)``), ``"group"`` (``GroupNorm(1, C)``) or ``"batch"``
-(BatchNorm1d; its statistics mix the scenes of a batch).
+(BatchNorm1d; its statistics mix the scenes of a batch), each over the last dimension of
+``[..., C]`` features.
 """
 
 from __future__ import annotations
@@ -18,13 +19,36 @@ from torch import Tensor, nn
 NORMS = ("layer", "group", "batch")
 
 
+class _LastDim:
+    """Applies a ``[M, C]`` norm to features ``[..., C]`` of any rank, as :class:`~torch.nn.LayerNorm`
+    does (the score head's ``[N, K, C]``: torch's group and batch norms would take ``K`` for the
+    channels). A mixin, so parameter names, and with them checkpoints, are the norm's own."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        if x.dim() == 2:
+            return super().forward(x)
+        return super().forward(x.reshape(-1, x.size(-1))).view(x.shape)
+
+
+class GroupNorm1(_LastDim, nn.GroupNorm):
+    """``GroupNorm(1, C)`` over the last dimension of ``[..., C]`` features."""
+
+    def __init__(self, channels: int) -> None:
+        super().__init__(1, channels)
+
+
+class BatchNorm(_LastDim, nn.BatchNorm1d):
+    """``BatchNorm1d(C)`` over the last dimension of ``[..., C]`` features (statistics over every row)."""
+
+
 def make_norm(norm: str, channels: int) -> nn.Module:
+    """The norm ``norm`` over the last dimension of ``[..., channels]`` features."""
     if norm == "layer":
         return nn.LayerNorm(channels)
     if norm == "group":
-        return nn.GroupNorm(1, channels)
+        return GroupNorm1(channels)
     if norm == "batch":
-        return nn.BatchNorm1d(channels)
+        return BatchNorm(channels)
     raise ValueError(f"norm must be one of {NORMS}, got {norm!r}")
 
 
