@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -465,3 +466,21 @@ def test_fused_adam_takes_the_plain_adam_steps_and_its_state():
             fused.load_state_dict(plain.state_dict())
     for a, b in zip(plain_model.parameters(), fused_model.parameters()):
         torch.testing.assert_close(a, b, atol=2e-5, rtol=1e-4)        # lr 1e-3: 2 % of one step
+
+
+@pytest.mark.slow
+def test_gpu_check_runs_its_whole_check_on_cpu(tmp_path):
+    """benchmarks/gpu_check.py gets one short call where a GPU is lent: its --device cpu dry run
+    (synthetic AV2-size scene, float32 and bf16) goes through every step and writes its JSON."""
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "gpu_check.py"
+    out = tmp_path / "gpu_check.json"
+    res = subprocess.run([sys.executable, str(script), "--device", "cpu", "--batch", "1", "--steps", "1",
+                          "--amp", "off", "bf16", "--data", str(tmp_path / "none"), "--out", str(out)],
+                         capture_output=True, text=True, timeout=600,
+                         env=dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore"))
+    assert res.returncode == 0, res.stderr[-3000:]
+    report = json.loads(out.read_text())
+    assert report["device_type"] == "cpu" and [r["amp"] for r in report["results"]] == ["off", "bf16"]
+    for r in report["results"]:
+        assert r["scenes_per_s"] > 0 and np.isfinite(r["loss"]) and r["inference_forward_ms"] > 0
+        assert {"trajectory_encoder", "observation", "predictor"} <= set(r["module_ms"])
