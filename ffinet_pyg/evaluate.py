@@ -23,13 +23,13 @@ import torch
 
 from .baselines import ConstantVelocity
 from .checkpoint import CheckpointError, config_differences, load_checkpoint, load_model_state
-from .cli import add_config_args, config_from_args, given_config_fields, positive_int, workers_count
+from .cli import add_config_args, config_from_args, given_config_fields, positive_int
 from .config import DECODE_FIELDS, FFINetConfig
 from .data.dataset import atomic_write_text
 from .data.errors import SceneError
 from .metrics import ForecastMetrics, GroupBreakdown, format_breakdown
 from .model import FFINet
-from .runtime import (Distributed, Precision, UserError, add_speed_args, check_output_file, split_coverage, add_threads_arg, configure_threads,
+from .runtime import (Distributed, Precision, UserError, add_speed_args, add_workers_arg, check_output_file, split_coverage, add_threads_arg, configure_threads,
                       loader_workers, make_loader, maybe_compile, open_split, pick_device)
 
 
@@ -113,9 +113,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     src.add_argument("--baseline", choices=["constant-velocity"], help="evaluate a reference predictor only")
     parser.add_argument("--out", default=None, help="metrics JSON to write")
     parser.add_argument("--eval-batch-size", type=positive_int, default=16, help="scenes a forward pass")
-    parser.add_argument("--workers", type=workers_count, default=None,
-                        help="data loader worker processes, or auto (the default: on CUDA one per free core up to 8; "
-                             "none on CPU)")
+    add_workers_arg(parser)
     parser.add_argument("--cache", default=None, help="scene cache root (default: see AV2Dataset)")
     parser.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ... (default: CUDA when present)")
     parser.add_argument("--breakdown", action="store_true",

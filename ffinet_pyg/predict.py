@@ -20,10 +20,10 @@ import numpy as np
 import torch
 
 from .checkpoint import CheckpointError
-from .cli import add_inference_args, positive_int, workers_count
+from .cli import add_inference_args, positive_int
 from .data.av2_reader import FOCAL_TRACK, SCORED_TRACK
 from .evaluate import model_from_checkpoint
-from .runtime import (Distributed, Precision, UserError, add_speed_args, check_output_dir, split_coverage, add_threads_arg, configure_threads,
+from .runtime import (Distributed, Precision, UserError, add_speed_args, add_workers_arg, check_output_dir, split_coverage, add_threads_arg, configure_threads,
                       loader_workers, make_loader, maybe_compile, open_split, pick_device)
 
 SINGLE_FILE = "single_agent_submission.parquet"
@@ -89,9 +89,7 @@ def main(argv: Optional[List[str]] = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_inference_args(parser, "test", "folder for the two submission files")
     parser.add_argument("--eval-batch-size", type=positive_int, default=16)
-    parser.add_argument("--workers", type=workers_count, default=None,
-                        help="data loader worker processes, or auto (the default: on CUDA one per free core up to 8; "
-                             "none on CPU)")
+    add_workers_arg(parser)
     add_speed_args(parser)
     add_threads_arg(parser)
     args = parser.parse_args(argv)

@@ -14,6 +14,7 @@ import torch.distributed as dist
 from torch.utils.data import DistributedSampler
 from torch_geometric.loader import DataLoader
 
+from .cli import workers_count
 from .config import FFINetConfig
 from .data.dataset import AV2Dataset, PreprocessError
 
@@ -140,6 +141,13 @@ def make_loader(ds, batch_size: int, shuffle: bool, seed: int, dist_info: Distri
                                  seed=seed, drop_last=False)
     return DataLoader(ds, batch_size=batch_size // dist_info.world_size, sampler=sampler, num_workers=workers,
                       persistent_workers=workers > 0, pin_memory=torch.cuda.is_available())
+
+
+def add_workers_arg(parser) -> None:
+    """``--workers``, shared by train, evaluate and predict; :func:`loader_workers` resolves it."""
+    parser.add_argument("--workers", type=workers_count, default=None,
+                        help="data loader worker processes, or auto (the default: on CUDA one per free core up "
+                             "to 8, so that loading does not starve the GPU; none on CPU)")
 
 
 def loader_workers(requested: Optional[int], device: torch.device, processes: int = 1) -> int:

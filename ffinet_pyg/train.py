@@ -35,7 +35,7 @@ from torch.nn.parallel import DistributedDataParallel
 
 from .checkpoint import (CheckpointError, config_differences, load_checkpoint, load_model_state, save_checkpoint,
                          set_rng_state)
-from .cli import (add_config_args, config_from_args, given_config_fields, positive_float, workers_count,
+from .cli import (add_config_args, config_from_args, given_config_fields, positive_float,
                   positive_int)
 from .config import ConfigError, FFINetConfig
 from .data.dataset import atomic_write_text
@@ -43,7 +43,7 @@ from .data.errors import SceneError
 from .evaluate import evaluate_model
 from .losses import FFINetLoss
 from .model import FFINet
-from .runtime import (Distributed, Precision, UserError, add_speed_args, check_output_dir, add_threads_arg, configure_threads,
+from .runtime import (Distributed, Precision, UserError, add_speed_args, add_workers_arg, check_output_dir, add_threads_arg, configure_threads,
                       loader_workers, make_loader, maybe_compile, open_split, pick_device)
 
 LOSS_KEYS = ("total", "reg", "end", "cls", "init", "joint")
@@ -373,9 +373,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--val-split", default="val", help="validated after every epoch when it exists")
     parser.add_argument("--out", required=True, help="run folder: checkpoints and logs")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from last.pt")
-    parser.add_argument("--workers", type=workers_count, default=None,
-                        help="data loader worker processes, or auto (the default: on CUDA one per free core up "
-                             "to 8, so that loading does not starve the GPU; none on CPU)")
+    add_workers_arg(parser)
     parser.add_argument("--preprocess-workers", type=positive_int, default=os.cpu_count() or 1)
     parser.add_argument("--eval-batch-size", type=positive_int, default=16)
     parser.add_argument("--cache", default=None, help="scene cache root (default: see AV2Dataset)")
