@@ -18,11 +18,17 @@ $(STAMP): pyproject.toml Makefile
 	$(PY) -m pip install -q --upgrade pip setuptools wheel
 	$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q "$(TORCH_SPEC)"
 	$(PY) -m pip install -q numpy scipy
-	@# torch-scatter / torch-cluster are source-only on PyPI: build them against the
-	@# installed torch, side by side (pip's wheel cache makes a rebuild instant).
+	@# torch-scatter / torch-cluster are source-only on PyPI: build them against the installed
+	@# torch. Both turn ninja off in their setup.py, so setuptools compiles their C++ extensions one
+	@# file at a time unless build_ext runs in parallel: DIST_EXTRA_CONFIG hands it `parallel = nproc`,
+	@# and the two packages build side by side, so every core stays busy until both are done.
+	@# pip's wheel cache makes a rebuild instant.
 	@set -e; \
 	if ! $(PY) -c "import torch_scatter, torch_cluster" 2>/dev/null; then \
-	  echo "building torch-scatter and torch-cluster against $$($(PY) -c 'import torch; print(torch.__version__)') (about 10 min the first time)"; \
+	  jobs=$$(nproc); \
+	  printf '[build_ext]\nparallel = %s\n' $$jobs > $(VENV)/build-parallel.cfg; \
+	  echo "building torch-scatter and torch-cluster against $$($(PY) -c 'import torch; print(torch.__version__)'), $$jobs compile jobs each (about 15 min on 2 cores the first time)"; \
+	  export DIST_EXTRA_CONFIG="$(abspath $(VENV))/build-parallel.cfg"; \
 	  $(PY) -m pip install -q --no-build-isolation torch-scatter > $(VENV)/build-scatter.log 2>&1 & p1=$$!; \
 	  $(PY) -m pip install -q --no-build-isolation torch-cluster > $(VENV)/build-cluster.log 2>&1 & p2=$$!; \
 	  wait $$p1 || { cat $(VENV)/build-scatter.log; exit 1; }; \
@@ -32,8 +38,11 @@ $(STAMP): pyproject.toml Makefile
 	$(PY) -c "import torch, torch_geometric, torch_scatter, torch_cluster, av2, ffinet_pyg; print('ffinet-pyg ready: torch', torch.__version__, '| PyG', torch_geometric.__version__)"
 	touch $@
 
+# the real Argoverse 2 scenes beside the project, where they are: the main job adds a table for each
+ALSO_EVAL ?= $(wildcard ../shared/data/av2 ../shared/data/av2-more)
+
 run: $(STAMP)
-	$(PY) -m ffinet_pyg.main
+	$(PY) -m ffinet_pyg.main $(if $(strip $(ALSO_EVAL)),--also-eval $(ALSO_EVAL))
 
 test: $(STAMP)
 	$(PY) -m pytest -q

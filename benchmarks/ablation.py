@@ -2,10 +2,13 @@
 on SUMO-simulated data: mean +- std over seeds.
 
     python benchmarks/ablation.py --out benchmarks/results/ablation.json [--tables V VI VII VIII ext]
+    python benchmarks/ablation.py --data data/sumo-v2 --train-scenes 1000 --epochs 3 --seeds 3 --tables V \
+        --rows baseline "full FFINet" --out benchmarks/results/ablation_v.json
 
 Every row is one config (overrides of the base config below), trained with the same data,
-budget and seeds, and evaluated with the single- and multi-agent metrics on the held-out
-validation split (simulated road networks the model never saw). A config shared by several
+budget and seeds for a fixed number of epochs (no checkpoint selection: ``last.pt``), and evaluated
+with the single- and multi-agent metrics on the ``holdout`` split where the data has one (else
+``val``): simulated road networks the model never saw, beside every non-learned baseline. A config shared by several
 tables (the full model, "w/o current fusion" = "fusion: none") is trained once per seed.
 
 Tables: ``V`` components (baseline = no current fusion, no future feedback, no global fusion),
@@ -81,18 +84,21 @@ def main() -> None:
                         help="only these rows of the chosen tables (names as printed), e.g. to fit a time budget")
     parser.add_argument("--data", default=None, help="simulated data root (default: generated in a temp folder)")
     parser.add_argument("--train", type=int, default=600, help="training scenarios generated (with no --data)")
-    parser.add_argument("--val", type=int, default=150)
+    parser.add_argument("--val", type=int, default=150, help="held-out scenarios generated (with no --data)")
+    parser.add_argument("--train-scenes", type=int, default=None,
+                        help="train on the first N training scenes (by scenario id) of the data only")
     parser.add_argument("--epochs", type=int, default=2)
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--hidden", type=int, default=32)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     args = parser.parse_args()
-    if args.seeds < 1 or args.epochs < 1:
-        parser.error("--seeds and --epochs must be at least 1")
+    if args.seeds < 1 or args.epochs < 1 or (args.train_scenes is not None and args.train_scenes < 1):
+        parser.error("--seeds, --epochs and --train-scenes must be at least 1")
     start = time.perf_counter()
     data = Path(args.data) if args.data else Path(tempfile.mkdtemp(prefix="ffinet-ablation-"))
     if not args.data:
-        generate(data, {"train": args.train, "val": args.val}, seed=1234, workers=args.workers, progress=False)
+        generate(data, {"train": args.train, "holdout": args.val}, seed=1234, workers=args.workers, progress=False)
+    report_split = "holdout" if (data / "holdout").is_dir() else "val"
     base = FFINetConfig(hidden=args.hidden, lane_points=5, batch_size=16, epochs=args.epochs,
                         lr_decay_epoch=max(1, round(0.8 * args.epochs)))
     runs = Path(tempfile.mkdtemp(prefix="ffinet-ablation-runs-"))
@@ -103,7 +109,8 @@ def main() -> None:
         parser.error(f"no such rows in tables {args.tables}: {sorted(unknown)}")
     configs = {run_key(o): o for t in tables.values() for o in t.values()}
     results: Dict[str, list] = {key: [] for key in configs}
-    cv = None
+    baselines = None
+    subset = ["--train-scenes", str(args.train_scenes)] if args.train_scenes else []
     for seed in range(args.seeds):
         for i, (key, overrides) in enumerate(configs.items()):
             cfg = dataclasses.replace(base, seed=seed, **overrides)
@@ -111,16 +118,16 @@ def main() -> None:
             cfg_file = runs / f"{tag}.json"
             cfg.save(cfg_file)
             code = train.main(["--data-root", str(data), "--out", str(runs / tag), "--config", str(cfg_file),
-                               "--val-split", "none", "--no-progress", "--workers", "1"])
+                               "--val-split", "none", "--no-progress", "--workers", "1"] + subset)
             if code != 0:
                 raise SystemExit(f"training {tag} ({overrides}) failed ({code})")
             metrics_file = runs / f"{tag}-metrics.json"
-            code = evaluate.main(["--data-root", str(data), "--split", "val", "--checkpoint",
+            code = evaluate.main(["--data-root", str(data), "--split", report_split, "--checkpoint",
                                   str(runs / tag / "last.pt"), "--out", str(metrics_file), "--workers", "1"])
             if code != 0:
                 raise SystemExit(f"evaluating {tag} failed ({code})")
             m = json.loads(metrics_file.read_text())
-            cv = m["baseline"]
+            baselines = m["baselines"]
             results[key].append(m)
             print(f"[{(time.perf_counter() - start) / 60:.1f} min] seed {seed} {overrides or 'full'}: "
                   f"b-minFDE(6) {m['brier_minFDE_k6']:.3f}, minFDE(6) {m['minFDE_k6']:.3f}", flush=True)
@@ -139,11 +146,12 @@ def main() -> None:
             s = stats(run_key(overrides))
             report[t][name] = {"overrides": overrides, "metrics": s}
             rows.append([name] + [f"{s[k]['mean']:.3f} ± {s[k]['std']:.3f}" for k in SHOWN])
-        rows.append(["constant velocity"] + [f"{cv[k]:.3f}" for k in SHOWN])
-        print_table(f"Table {t} on SUMO data ({data}): hidden {args.hidden}, {args.epochs} epochs, "
+        rows += [[name] + [f"{b[k]:.3f}" for k in SHOWN] for name, b in baselines.items()]
+        print_table(f"Table {t} on SUMO data ({data}/{report_split}): hidden {args.hidden}, {args.epochs} epochs, "
                     f"{args.seeds} seeds (mean ± std)", ["row"] + SHOWN, rows)
     write_json(args.out, {"machine": machine(), "scale": vars(args), "data": str(data), "tables": report,
-                          "constant_velocity": cv, "minutes": (time.perf_counter() - start) / 60})
+                          "report_split": report_split, "baselines": baselines,
+                          "minutes": (time.perf_counter() - start) / 60})
 
 
 if __name__ == "__main__":

@@ -104,6 +104,8 @@ def main(argv=None) -> int:
     parser.add_argument("--split", default="val")
     parser.add_argument("--batch", type=int, default=32)
     parser.add_argument("--steps", type=int, default=10)
+    parser.add_argument("--hidden", type=int, default=128, help="model width (the paper's: 128; the CPU dry run "
+                        "of the tests uses a narrow model, since only the script's path is checked there)")
     parser.add_argument("--amp", nargs="+", default=["off", "bf16", "fp16"], choices=["off", "bf16", "fp16"])
     parser.add_argument("--device", choices=["cuda", "cpu"], default="cuda",
                         help="cpu: a dry run of the same check (for testing the script; fp16 falls back to bf16)")
@@ -113,7 +115,7 @@ def main(argv=None) -> int:
         return 0
     device = torch.device(args.device)
     device_name = torch.cuda.get_device_name() if device.type == "cuda" else machine()["cpu"]
-    cfg = FFINetConfig(batch_size=args.batch)
+    cfg = FFINetConfig(batch_size=args.batch, hidden=args.hidden)
     batch, source = scenes(args, cfg)
     batch = batch.to(device)
     results = []
@@ -164,7 +166,7 @@ def main(argv=None) -> int:
                         "forward_ms": forward_ms, "inference_forward_ms": inference_ms, "loss": float(loss),
                         "peak_gpu_mib": peak, "module_ms": split})
         print(f"amp={amp}: {args.batch / seconds:.1f} scenes/s, peak {results[-1]['peak_gpu_mib']:.0f} MiB", flush=True)
-    print_table(f"Paper model on {device_name}: batch of {args.batch} ({source}), "
+    print_table(f"Paper model{'' if args.hidden == 128 else f' at hidden {args.hidden}'} on {device_name}: batch of {args.batch} ({source}), "
                 f"{batch['agent'].num_nodes} agents, {batch['lane'].num_nodes} lane nodes",
                 ["amp", "train scenes/s", "s/step", "forward ms (eval, autocast)", "forward ms (evaluate's path)",
                  "peak GPU MiB" if device.type == "cuda" else "peak RSS MiB", "final loss"],

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from .config import FFINetConfig
-from .data.dataset import atomic_torch_save
+from .files import atomic_torch_save
 
 FORMAT = "ffinet-pyg-checkpoint"
 VERSION = 1

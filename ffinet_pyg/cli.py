@@ -103,3 +103,34 @@ def add_inference_args(parser: argparse.ArgumentParser, split: str, out_help: st
     parser.add_argument("--mode-ranking", choices=MODE_RANKINGS, default=None,
                         help="which mode ranks first: the most probable (the paper) or the one of least expected "
                              "endpoint error under the predicted mixture (default: the checkpoint's config)")
+
+
+# ------------------------------------------------- run settings (ffinet_pyg.runtime)
+def add_workers_arg(parser) -> None:
+    """``--workers``, shared by train, evaluate and predict; :func:`~ffinet_pyg.runtime.loader_workers`
+    resolves it."""
+    parser.add_argument("--workers", type=workers_count, default=None,
+                        help="data loader worker processes, or auto (the default: on CUDA one per free core up "
+                             "to 8, so that loading does not starve the GPU; none on CPU)")
+
+
+
+def add_speed_args(parser) -> None:
+    """``--amp`` and ``--compile``, shared by train, evaluate and predict."""
+    from .runtime.precision import AMP_MODES
+
+    parser.add_argument("--amp", choices=AMP_MODES, default="off",
+                        help="reduced precision: train runs under bf16 or fp16 autocast (fp16 needs CUDA; on "
+                             "CPU it falls back to bf16); evaluate and predict with bf16 cast the weights to "
+                             "bf16 once and run without autocast. Losses, metrics, geometry and trajectory "
+                             "sums stay float32")
+    parser.add_argument("--compile", action="store_true",
+                        help="torch.compile the model (dynamic shapes); if compiling fails the command "
+                             "says so and runs the model as it is")
+
+
+
+def add_threads_arg(parser) -> None:
+    """``--threads``, shared by train, evaluate and predict (:func:`~ffinet_pyg.runtime.configure_threads`)."""
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch CPU threads (default: the cores that other processes leave free)")

@@ -1,7 +1,10 @@
 """One typed configuration for data, graph, model and training.
 
-Every field has the paper's value (``../shared/paper/ffinet.tex``, Sec. IV-A)
-or, where the paper is silent, the value fixed in ``DESIGN.md``. The fields in
+Every field has the paper's value (Sec. IV-A) or, where the paper is silent, the value fixed in
+``docs/design.md`` -- **except the fields of** :data:`PAPER_FAITHFUL`, whose defaults depart from
+the paper on purpose (each departure, and what it was measured to change, is listed in
+``docs/design.md``, "Departures from the paper"); ``FFINetConfig.paper_faithful()`` and the
+``--paper-faithful`` flag give the paper's reading of all of them. The fields in
 :data:`SCENE_FIELDS` change what preprocessing writes, so they key the cache.
 """
 
@@ -72,9 +75,12 @@ class FFINetConfig:
     #: points per lane-segment centerline (av2's own default); each segment
     #: gives ``lane_points - 1`` lane nodes.
     lane_points: int = 10
-    #: an agent's heading comes from its last displacement when that is at
-    #: least this long (m), otherwise from the recorded heading.
+    #: an agent's heading comes from its displacement over the last ``heading_window`` steps
+    #: when that is at least this long (m) on average a step, otherwise from the recorded heading.
     heading_min_step: float = 0.05
+    #: steps of that displacement (paper: 1, the last displacement, which tracker jitter of parked
+    #: objects passes about one step in three; ``data.decompose.agent_headings``).
+    heading_window: int = 5
     #: an agent counts in the loss when more than this many of its
     #: ``T + T_p`` steps are valid; None = 80 % (the paper's 40 of 50 on AV1).
     min_valid_steps: Optional[int] = None
@@ -89,7 +95,7 @@ class FFINetConfig:
     lane_neighbor_max_dist: float = 6.0
     lane_neighbor_max_angle: float = 0.7853981633974483  # pi / 4
 
-    # --- graph (DESIGN.md, paper IV-A: 7 / 6 / 100 m)
+    # --- graph (docs/design.md, paper IV-A: 7 / 6 / 100 m)
     radius_a2l: float = 7.0
     radius_l2a: float = 6.0
     radius_a2a: float = 100.0
@@ -196,7 +202,7 @@ class FFINetConfig:
         need(self.num_hist_steps >= 2 and self.num_future_steps >= 1,
              f"num_hist_steps must be >= 2 and num_future_steps >= 1, got {self.num_hist_steps} and {self.num_future_steps}")
         need(self.lane_points >= 2, f"lane_points must be >= 2, got {self.lane_points}")
-        for name in ("hidden", "num_modes", "epochs", "batch_size"):
+        for name in ("hidden", "num_modes", "epochs", "batch_size", "heading_window"):
             need(getattr(self, name) >= 1, f"{name} must be at least 1, got {getattr(self, name)}")
         for name in ("lane_encoder_layers", "l2l_layers", "lr_decay_epoch"):
             need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
@@ -289,7 +295,7 @@ class FFINetConfig:
 
 #: Fields that change what preprocessing writes (and so key the cache).
 SCENE_FIELDS: Tuple[str, ...] = (
-    "num_hist_steps", "num_future_steps", "lane_points", "heading_min_step",
+    "num_hist_steps", "num_future_steps", "lane_points", "heading_min_step", "heading_window",
     "min_valid_steps", "turn_threshold", "radius_a2l", "radius_l2a",
     "radius_a2a", "lane_dilations", "lane_neighbor_filter", "lane_neighbor_max_dist",
     "lane_neighbor_max_angle",
@@ -312,7 +318,7 @@ PAPER_FAITHFUL: Dict[str, Any] = dict(
     position_scale=1.0, rel_pos_scale=1.0, endpoint_scale=1.0, interaction_residual=False,
     predictor_input_norm=False,
     lane_relative=False, use_object_type=False, cls_loss="max_margin", joint_weight=0.0,
-    mode_ranking="probability",
+    mode_ranking="probability", heading_window=1,
 )
 
 #: What a checkpoint written before these fields existed was trained with.

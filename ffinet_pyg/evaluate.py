@@ -1,11 +1,15 @@
-"""Evaluate a checkpoint (and the constant-velocity reference) with the Argoverse 2 metrics.
+"""Evaluate a checkpoint (beside the non-learned baselines) with the Argoverse 2 metrics.
 
     python -m ffinet_pyg.evaluate --data-root ROOT --split val --checkpoint RUN/best.pt --out METRICS.json
-    python -m ffinet_pyg.evaluate --data-root ROOT --split val --baseline constant-velocity --out CV.json
+    python -m ffinet_pyg.evaluate --data-root ROOT --split val --baseline lane-paths --out LP.json
+    python -m ffinet_pyg.evaluate --data-root ../shared/data/av2-more --baseline lane-following
 
 Prints single-agent (focal agent, K = 1 and K = 6) and multi-agent (scored agents as K joint
-worlds) tables like the paper's Tables I-IV, with a constant-velocity row as reference, and
-writes JSON: the metrics at the top level, the reference under ``"baseline"``.
+worlds) tables like the paper's Tables I-IV, one row per method: the checkpoint's model and every
+baseline of :mod:`ffinet_pyg.baselines` (constant velocity, lane following, six lane paths), all
+scored in one pass over the same batches. ``--data-root`` may also be a folder of scenario
+folders (no split level, as ``../shared/data/av2``). Writes JSON: the main row's metrics at the
+top level, every baseline's under ``"baselines"``.
 """
 
 from __future__ import annotations
@@ -21,40 +25,66 @@ from typing import Dict, List, Optional
 
 import torch
 
-from .baselines import ConstantVelocity
+from .baselines import BASELINE_TITLES, BASELINES, make_baseline
 from .checkpoint import CheckpointError, config_differences, load_checkpoint, load_model_state
-from .cli import add_config_args, config_from_args, given_config_fields, positive_int
+from .cli import (add_config_args, add_speed_args, add_threads_arg, add_workers_arg, config_from_args,
+                  given_config_fields, positive_int)
 from .config import DECODE_FIELDS, FFINetConfig
-from .data.dataset import atomic_write_text
+from .files import atomic_write_text
 from .data.errors import SceneError
 from .metrics import ForecastMetrics, GroupBreakdown, format_breakdown
-from .model import FFINet
-from .runtime import (Distributed, Precision, UserError, add_speed_args, add_workers_arg, check_output_file, split_coverage, add_threads_arg, configure_threads,
-                      loader_workers, make_loader, maybe_compile, open_split, pick_device)
+from .model import FFINet, decode
+from .runtime import (Distributed, Precision, UserError, check_output_file, configure_threads,
+                      keep_freed_memory, loader_workers, make_loader, maybe_compile, open_split, pick_device,
+                      split_coverage)
 
 
 @torch.no_grad()
-def evaluate_model(model: torch.nn.Module, loader, device: torch.device, progress: bool = False,
-                   desc: str = "evaluate", breakdown: Optional[GroupBreakdown] = None,
-                   precision: Optional[Precision] = None) -> Dict[str, float]:
-    """Metrics of ``model`` over every batch of ``loader`` (and the per-group ``breakdown``, if given),
-    its forward in ``precision``'s :meth:`~ffinet_pyg.runtime.Precision.forward_context` when given
+def evaluate_models(models: Dict[str, torch.nn.Module], loader, device: torch.device, progress: bool = False,
+                    desc: str = "evaluate", breakdowns: Optional[Dict[str, GroupBreakdown]] = None,
+                    precision: Optional[Precision] = None) -> Dict[str, Dict[str, float]]:
+    """Metrics of every model of ``models`` over the same batches of ``loader`` (one pass: each
+    batch is loaded once), and the per-group ``breakdowns[name]`` where given. A model's forward
+    runs in ``precision``'s :meth:`~ffinet_pyg.runtime.Precision.forward_context` when given
     (autocast, or nothing for a model already cast to bf16); metrics are always float32."""
     import contextlib
 
     from tqdm import tqdm
 
-    model.eval()
-    metrics = ForecastMetrics()
+    metrics = {name: ForecastMetrics() for name in models}
+    for m in models.values():
+        m.eval()
     for batch in tqdm(loader, desc=desc, unit="batch", disable=not progress, dynamic_ncols=True, leave=False):
         batch = batch.to(device)
-        with precision.forward_context(model) if precision is not None else contextlib.nullcontext():
-            out = model(batch)
-        out = out.float()
-        metrics.update(out.traj, out.prob, batch)
-        if breakdown is not None:
-            breakdown.update(out.traj, out.prob, batch)
-    return metrics.compute()
+        for name, model in models.items():
+            learned = next(model.parameters(), None) is not None      # baselines run in float32
+            ctx = precision.forward_context(model) if precision is not None and learned else contextlib.nullcontext()
+            with ctx:
+                out = model(batch)
+            out = decode(model, out.float())
+            metrics[name].update(out.traj, out.prob, batch)
+            if breakdowns is not None and breakdowns.get(name) is not None:
+                breakdowns[name].update(out.traj, out.prob, batch)
+    return {name: m.compute() for name, m in metrics.items()}
+
+
+def evaluate_model(model: torch.nn.Module, loader, device: torch.device, progress: bool = False,
+                   desc: str = "evaluate", breakdown: Optional[GroupBreakdown] = None,
+                   precision: Optional[Precision] = None) -> Dict[str, float]:
+    """Metrics of one ``model`` (:func:`evaluate_models` with one entry)."""
+    return evaluate_models({desc: model}, loader, device, progress, desc,
+                           {desc: breakdown} if breakdown is not None else None, precision)[desc]
+
+
+def strongest_baselines(baselines: Dict[str, Dict[str, float]], keys) -> Dict[str, tuple]:
+    """``{metric: (baseline name, value)}``: the lowest value of each metric over the baselines
+    (every metric here is better lower)."""
+    out = {}
+    for k in keys:
+        vals = [(name, m[k]) for name, m in baselines.items() if isinstance(m.get(k), float) and not math.isnan(m[k])]
+        if vals:
+            out[k] = min(vals, key=lambda nv: nv[1])
+    return out
 
 
 def model_from_checkpoint(path: str, device: torch.device, expected: Optional[FFINetConfig] = None,
@@ -103,6 +133,16 @@ def format_tables(rows: Dict[str, Dict[str, float]]) -> str:
               MULTI)])
 
 
+def resolve_split(root: str, split: str):
+    """``(root, split)`` to open: ``root`` itself where it is a folder of scenario folders (no split
+    level, as a handful of downloaded scenes), else ``root`` and ``split`` as given."""
+    path = Path(root)
+    if not (path / split).is_dir() and path.is_dir() and any(
+            next(p.glob("scenario_*.parquet"), None) is not None for p in path.iterdir() if p.is_dir()):
+        return str(path.resolve().parent), path.resolve().name
+    return root, split
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m ffinet_pyg.evaluate", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -110,7 +150,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument("--split", default="val")
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--checkpoint", help="a checkpoint written by ffinet_pyg.train")
-    src.add_argument("--baseline", choices=["constant-velocity"], help="evaluate a reference predictor only")
+    src.add_argument("--baseline", choices=list(BASELINES),
+                     help="evaluate one non-learned predictor only (definitions: ffinet_pyg.baselines)")
+    parser.add_argument("--baselines", nargs="*", choices=list(BASELINES), default=list(BASELINES),
+                        help="with --checkpoint: the baselines scored beside the model (default: all)")
     parser.add_argument("--out", default=None, help="metrics JSON to write")
     parser.add_argument("--eval-batch-size", type=positive_int, default=16, help="scenes a forward pass")
     add_workers_arg(parser)
@@ -138,40 +181,44 @@ def main(argv: Optional[List[str]] = None) -> int:
         else:
             model, cfg = None, given or FFINetConfig()
         workers = loader_workers(args.workers, device)
-        ds = open_split(args.data_root, args.split, cfg, args.cache, workers=max(1, workers))
+        root, split = resolve_split(args.data_root, args.split)
+        ds = open_split(root, split, cfg, args.cache, workers=max(1, workers))
         loader = make_loader(ds, args.eval_batch_size, False, 0, Distributed(), workers)
         configure_threads(args.threads)
-        groups: Dict[str, GroupBreakdown] = {}
-        new_groups = lambda: GroupBreakdown(cfg.cls_threshold, cfg.cls_ignore) if args.breakdown else None  # noqa: E731
-        if model is not None:
-            groups["FFINet"] = new_groups()
-            rows["FFINet"] = evaluate_model(model, loader, device, progress=True, desc="FFINet",
-                                            breakdown=groups["FFINet"], precision=precision)
-        groups["constant velocity"] = new_groups()
-        rows["constant velocity"] = evaluate_model(ConstantVelocity(cfg.num_future_steps), loader, device,
-                                                   desc="constant velocity", breakdown=groups["constant velocity"])
+        if device.type == "cpu":               # the allocator setting is for CPU tensors only
+            keep_freed_memory()
+        names = [args.baseline] if args.baseline else list(dict.fromkeys(args.baselines))
+        models: Dict[str, torch.nn.Module] = {"FFINet": model} if model is not None else {}
+        models.update({BASELINE_TITLES[n]: make_baseline(n, cfg) for n in names})
+        groups = {name: GroupBreakdown(cfg.cls_threshold, cfg.cls_ignore) for name in models} \
+            if args.breakdown else None
+        rows = evaluate_models(models, loader, device, progress=True, desc="evaluate", breakdowns=groups,
+                               precision=precision)
     except (UserError, CheckpointError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except SceneError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    main_row = rows["FFINet"] if model is not None else rows["constant velocity"]
+    main_name = "FFINet" if model is not None else BASELINE_TITLES[args.baseline]
+    main_row = rows[main_name]
     if not main_row.get("num_scenarios"):
         print(f"error: nothing to score in {args.data_root}/{args.split}: no scenario has a focal agent with a "
               f"future ({split_coverage(ds)}); a test split has no futures: use ffinet_pyg.predict",
               file=sys.stderr)
         return 2
     print(format_tables(rows))
-    breakdown = {name: g.compute() for name, g in groups.items()} if args.breakdown else None
+    breakdown = {name: g.compute() for name, g in groups.items()} if groups else None
     if breakdown is not None:
         print("\n" + format_breakdown(breakdown))
     print(f"\n{split_coverage(ds)} in {time.perf_counter() - start:.1f} s")
     if args.out:
         payload = dict(main_row)
-        payload.update({"method": "FFINet" if model is not None else "constant-velocity",
-                        "split": args.split, "data_root": str(args.data_root),
-                        "checkpoint": args.checkpoint, "baseline": rows["constant velocity"],
+        title_to_name = {BASELINE_TITLES[n]: n for n in names}
+        payload.update({"method": "FFINet" if model is not None else args.baseline,
+                        "split": split, "data_root": str(root),
+                        "checkpoint": args.checkpoint,
+                        "baselines": {title_to_name[t]: m for t, m in rows.items() if t in title_to_name},
                         "config": cfg.to_dict(), "scenes": len(ds), "scenes_failed": ds.failed})
         if breakdown is not None:
             payload["breakdown"] = breakdown

@@ -1,16 +1,21 @@
 """The main job: ``python -m ffinet_pyg.main [ROOT]``.
 
 With no ROOT it works on the embedded default data: SUMO-simulated traffic written as Argoverse 2
-scenarios under ``data/sumo-v2`` (generated on first use: 3,000 training and 300 validation
-scenarios, seed 0, a few minutes). It then preprocesses the scenes, trains FFINet with a
-CPU-sized config for a bounded time (``--minutes``, default 14), evaluates it on the held-out
-validation scenarios against the constant-velocity baseline, and writes into ``--out``
-(default ``runs/main``): checkpoints, ``metrics.json``, ``metrics.txt`` (the tables),
-``summary.json`` and a few figures under ``figures/``.
+scenarios under ``data/sumo-v2`` (generated on first use: 3,000 training, 300 validation and 300
+holdout scenarios, seed 0, a few minutes). It then preprocesses the scenes, trains FFINet with a
+CPU-sized config for a bounded time (``--minutes``, default 14), keeps the checkpoint of best
+validation brier-minFDE(6), and reports it on the **holdout** split, which nothing was selected or
+tuned on, beside every non-learned baseline (constant velocity, lane following, six lane paths;
+``ffinet_pyg.baselines``), with the per-group breakdown. ``--also-eval ROOT [ROOT ...]`` adds a table
+per extra root (real Argoverse 2 scenes, say). Everything goes into ``--out`` (default
+``runs/main``): checkpoints, ``metrics.json`` (``split``: reported, ``selection_split``: selected on),
+``metrics.txt`` (the tables), ``also_eval/*.json``, ``summary.json`` and figures under ``figures/``.
 
 With ROOT (an Argoverse 2 download, or any folder in its layout with ``train`` and ``val``)
-it trains on that instead; ``--preset paper`` uses the paper's full configuration (the default
-when a GPU is present).
+it trains on that instead and reports on ``holdout`` where ROOT has one (an Argoverse 2 download
+has none: its ``test`` split has no futures, so the report falls back to ``val`` and says that it
+is the selection split); ``--preset paper`` uses the paper's full configuration (the default when
+a GPU is present).
 """
 
 from __future__ import annotations
@@ -41,12 +46,16 @@ CPU_PRESET = dict(hidden=32, lane_points=5, actor_channels=(16, 32, 32), batch_s
 #: versioned with the generator (``sim.scenarios.GENERATOR_VERSION``): data of an older generator
 #: under another name is left as it is, never mixed in or overwritten
 DEFAULT_DATA = Path(f"data/sumo-v{GENERATOR_VERSION}")
-DEFAULT_COUNTS = {"train": 3000, "val": 300}
-#: metrics reported as FFINet / constant velocity after the main job.
+DEFAULT_COUNTS = {"train": 3000, "val": 300, "holdout": 300}
+#: the checkpoint is selected on this split (``train`` does it every epoch) ...
+SELECTION_SPLIT = "val"
+#: ... and reported on this one, where the data has it
+REPORT_SPLIT = "holdout"
+#: metrics reported as FFINet / the strongest baseline of each metric after the main job.
 RATIO_KEYS = ("minFDE_k6", "brier_minFDE_k6", "minFDE_k1", "avgMinFDE", "avgMinADE", "actorCR")
 
 
-def loader_workers() -> int:
+def main_job_loader_workers() -> int:
     """DataLoader workers for the main job: one on a machine of two cores or more. Loading and
     rebuilding a scene's graph then overlaps the model's step instead of adding to it (issue 9:
     data 8-13 % of a step instead of 19-26 %); the batches are the same. On 2 cores the worker also
@@ -79,6 +88,11 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument("--preset", choices=["cpu", "paper"], default=None)
     parser.add_argument("--train", type=nonnegative_int, default=DEFAULT_COUNTS["train"], help="default data: train scenarios")
     parser.add_argument("--val", type=nonnegative_int, default=DEFAULT_COUNTS["val"], help="default data: val scenarios")
+    parser.add_argument("--holdout", type=nonnegative_int, default=DEFAULT_COUNTS["holdout"],
+                        help="default data: holdout scenarios (the split reported; nothing is selected on it)")
+    parser.add_argument("--also-eval", nargs="+", default=[], metavar="ROOT",
+                        help="also evaluate the trained model and every baseline on these roots (a folder of "
+                             "scenario folders, or a dataset root with a val split), one table each")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1)
     parser.add_argument("--figures", type=nonnegative_int, default=4)
@@ -88,7 +102,7 @@ def main(argv: Optional[List[str]] = None) -> int:
 
     from . import evaluate, train, visualize
     from .config import FFINetConfig
-    from .data.dataset import atomic_write_text
+    from .files import atomic_write_text
 
     from .runtime import UserError, check_output_dir
 
@@ -98,10 +112,15 @@ def main(argv: Optional[List[str]] = None) -> int:
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    for extra in args.also_eval:
+        if not Path(extra).is_dir():
+            print(f"error: --also-eval {extra}: folder not found", file=sys.stderr)
+            return 2
     root = Path(args.root) if args.root else DEFAULT_DATA
     if args.root is None:
         try:
-            ensure_default_data(root, {"train": args.train, "val": args.val}, args.seed, args.workers)
+            ensure_default_data(root, {"train": args.train, "val": args.val, "holdout": args.holdout},
+                                args.seed, args.workers)
         except RuntimeError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
@@ -118,7 +137,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     run = out / "run"
     train_args = ["--data-root", str(root), "--out", str(run), "--config", str(cfg_file),
                   "--time-limit", str(args.minutes * 60), "--preprocess-workers", str(args.workers),
-                  "--workers", str(loader_workers())]
+                  "--workers", str(main_job_loader_workers())]
     if (run / "last.pt").exists():
         train_args.append("--resume")
     print(f"training FFINet ({preset} preset: hidden {cfg.hidden}, {cfg.epochs} epochs at most, "
@@ -126,36 +145,63 @@ def main(argv: Optional[List[str]] = None) -> int:
     code = train.main(train_args)
     if code != 0:
         return code
+    report_split = REPORT_SPLIT if (root / REPORT_SPLIT).is_dir() else SELECTION_SPLIT
+    if report_split == SELECTION_SPLIT:
+        print(f"note: {root} has no {REPORT_SPLIT!r} split with futures: reporting on {SELECTION_SPLIT!r}, the split "
+              "the checkpoint was selected on, so these figures are optimistic", file=sys.stderr)
     metrics_file = out / "metrics.json"
-    code = evaluate.main(["--data-root", str(root), "--split", "val", "--checkpoint", str(run / "best.pt"),
+    code = evaluate.main(["--data-root", str(root), "--split", report_split, "--checkpoint", str(run / "best.pt"),
                           "--out", str(metrics_file), "--breakdown"])
     if code != 0:
         return code
     metrics = json.loads(metrics_file.read_text())
-    base = metrics["baseline"]
-    ratios = {k: metrics[k] / base[k] if base.get(k) else float("nan") for k in RATIO_KEYS}
-    ratio = ratios["minFDE_k6"]
-    ratio_line = "FFINet / constant velocity: " + ", ".join(f"{k} {v:.2f}x" for k, v in ratios.items())
-    from .evaluate import format_tables
+    metrics["selection_split"] = SELECTION_SPLIT
+    atomic_write_text(json.dumps(metrics, indent=2, default=float) + "\n", metrics_file)
+    from .baselines import BASELINE_TITLES
+    from .evaluate import format_tables, strongest_baselines
     from .metrics import format_breakdown
 
-    tables = format_tables({"FFINet": metrics, "constant velocity": base})
-    tables += "\n\n" + ratio_line
+    best = strongest_baselines(metrics["baselines"], RATIO_KEYS)
+    ratios = {k: metrics[k] / v if v else float("nan") for k, (_, v) in best.items()}
+    ratio_line = "FFINet / the strongest baseline of each metric: " + ", ".join(
+        f"{k} {ratios[k]:.2f}x ({BASELINE_TITLES[best[k][0]]})" for k in ratios)
+    rows = {"FFINet": metrics, **{BASELINE_TITLES[n]: m for n, m in metrics["baselines"].items()}}
+    tables = (f"{root}/{report_split} (checkpoint selected on {SELECTION_SPLIT})\n\n" + format_tables(rows)
+              + "\n\n" + ratio_line)
     if "breakdown" in metrics:
         tables += "\n\n" + format_breakdown(metrics["breakdown"])
+    also = {}
+    for i, extra in enumerate(args.also_eval):
+        name = f"{i:02d}-{Path(extra).resolve().name}"
+        extra_file = out / "also_eval" / f"{name}.json"
+        print(f"\nalso evaluating on {extra}")
+        code = evaluate.main(["--data-root", str(extra), "--checkpoint", str(run / "best.pt"),
+                              "--out", str(extra_file), "--breakdown"])
+        if code != 0:
+            return code
+        m = json.loads(extra_file.read_text())
+        also[str(extra)] = {"file": str(extra_file), "FFINet": {k: v for k, v in m.items() if not isinstance(v, dict)},
+                            "baselines": m["baselines"]}
+        extra_rows = {"FFINet": m, **{BASELINE_TITLES[n]: b for n, b in m["baselines"].items()}}
+        tables += f"\n\n{extra} ({m['scenes']} scenes)\n\n" + format_tables(extra_rows)
+        if "breakdown" in m:
+            tables += "\n\n" + format_breakdown(m["breakdown"])
     atomic_write_text(tables + "\n", out / "metrics.txt")
-    visualize.main(["--data-root", str(root), "--split", "val", "--checkpoint", str(run / "best.pt"),
+    visualize.main(["--data-root", str(root), "--split", report_split, "--checkpoint", str(run / "best.pt"),
                     "--out", str(out / "figures"), "--num", str(args.figures)])
-    summary = {"data_root": str(root), "preset": preset, "config": cfg.to_dict(),
+    cv = metrics["baselines"]["constant-velocity"]
+    ratio = metrics["minFDE_k6"] / cv["minFDE_k6"]
+    summary = {"data_root": str(root), "split": report_split, "selection_split": SELECTION_SPLIT,
+               "preset": preset, "config": cfg.to_dict(),
                "minutes_total": (time.perf_counter() - start) / 60, "minFDE_k6_vs_constant_velocity": ratio,
-               "vs_constant_velocity": ratios,
-               "actorCR": metrics["actorCR"], "actorCR_constant_velocity": base["actorCR"],
+               "vs_strongest_baseline": {k: {"ratio": ratios[k], "baseline": best[k][0]} for k in ratios},
                "metrics": {k: v for k, v in metrics.items() if not isinstance(v, dict)},
-               "baseline": base, "checkpoint": str(run / "best.pt")}
+               "baselines": metrics["baselines"], "also_eval": also, "checkpoint": str(run / "best.pt")}
     atomic_write_text(json.dumps(summary, indent=2, default=float) + "\n", out / "summary.json")
     print("\n" + ratio_line)
-    print(f"\nFFINet minFDE (K=6) is {ratio:.2f} x the constant-velocity baseline's; actorCR "
-          f"{metrics['actorCR']:.3f} vs {base['actorCR']:.3f}")
+    print(f"\nFFINet minFDE (K=6) on {report_split} is {ratios['minFDE_k6']:.2f} x the strongest baseline's "
+          f"({BASELINE_TITLES[best['minFDE_k6'][0]]}), {ratio:.2f} x constant velocity's; actorCR "
+          f"{metrics['actorCR']:.3f} vs {cv['actorCR']:.3f}")
     print(f"results in {out}/: metrics.txt (tables), metrics.json, summary.json, figures/, run/ (checkpoints, "
           f"logs) — {summary['minutes_total']:.1f} min in all")
     return 0

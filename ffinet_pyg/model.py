@@ -41,8 +41,9 @@ from .nn.mlp import MLP1
 class FFINetOutput:
     """Predictions for every agent of a batch, in the agent frame.
 
-    In eval mode the scores are ranked by ``config.mode_ranking`` (``"min_risk"``: the mode of
-    least expected endpoint error holds the top score); in training they are the predictor's own."""
+    ``FFINet.forward`` gives the predictor's own scores, in training and in eval alike;
+    :meth:`FFINet.decode` then ranks them by ``config.mode_ranking`` (``"min_risk"``: the mode of
+    least expected endpoint error holds the top score) for metrics, submissions and figures."""
 
     traj: Tensor                  # [N, K, T_p, 2]
     logits: Tensor                # [N, K] mode scores
@@ -137,9 +138,27 @@ class FFINet(nn.Module):
         if cfg.use_global_fusion:
             g_agent, _ = self.global_fusion(f_agent, o_lane, data, **lane_graph)      # g_i
         traj, logits = self.predictor(g_agent)
-        if not self.training and cfg.mode_ranking == "min_risk":
-            logits = rank_min_risk(traj, logits)                                       # decoding only
         return FFINetOutput(traj, logits, init)
+
+    def decode(self, out: FFINetOutput) -> FFINetOutput:
+        """The forecast to report: ``out`` with its scores ranked by ``config.mode_ranking``
+        (a decoding choice, outside ``forward``, so that a loss never sees ranked scores). With
+        ``"min_risk"`` two scores of each agent swap (:func:`~ffinet_pyg.modules.predictor.rank_min_risk`);
+        the trajectories and each agent's set of probabilities stay as they are."""
+        if self.config.mode_ranking == "min_risk":
+            return FFINetOutput(out.traj, rank_min_risk(out.traj, out.logits), out.init_traj)
+        return out
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
+
+
+def decode(model: nn.Module, out: FFINetOutput) -> FFINetOutput:
+    """``model``'s own decode step (:meth:`FFINet.decode`) through DDP and ``torch.compile``
+    wrappers; a model without one (a baseline) reports ``out`` as it is."""
+    inner = model
+    for attr in ("_orig_mod", "module", "_orig_mod"):      # compile(DDP(model)) or DDP(compile(model))
+        inner = getattr(inner, attr, inner)
+    step = getattr(inner, "decode", None)
+    return step(out) if step is not None else out
+

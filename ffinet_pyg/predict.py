@@ -20,11 +20,13 @@ import numpy as np
 import torch
 
 from .checkpoint import CheckpointError
-from .cli import add_inference_args, positive_int
+from .cli import add_inference_args, add_speed_args, add_threads_arg, add_workers_arg, positive_int
 from .data.av2_reader import FOCAL_TRACK, SCORED_TRACK
 from .evaluate import model_from_checkpoint
-from .runtime import (Distributed, Precision, UserError, add_speed_args, add_workers_arg, check_output_dir, split_coverage, add_threads_arg, configure_threads,
-                      loader_workers, make_loader, maybe_compile, open_split, pick_device)
+from .model import decode
+from .runtime import (Distributed, Precision, UserError, check_output_dir, configure_threads,
+                      keep_freed_memory, loader_workers, make_loader, maybe_compile, open_split, pick_device,
+                      split_coverage)
 
 SINGLE_FILE = "single_agent_submission.parquet"
 MULTI_FILE = "multi_agent_submission.parquet"
@@ -44,7 +46,7 @@ def collect_predictions(model, loader, device, progress: bool = True, precision:
         batch = batch.to(device)
         with precision.forward_context(model) if precision is not None else contextlib.nullcontext():
             out = model(batch)
-        out = out.float()
+        out = decode(model, out.float())
         city = out.to_city(batch).cpu().numpy()                    # [N, K, T_p, 2]
         prob = out.prob.double().cpu().numpy()
         agent = batch["agent"]
@@ -106,6 +108,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         ds = open_split(args.data_root, args.split, cfg, args.cache, workers=max(1, workers))
         loader = make_loader(ds, args.eval_batch_size, False, 0, Distributed(), workers)
         configure_threads(args.threads)
+        if device.type == "cpu":               # the allocator setting is for CPU tensors only
+            keep_freed_memory()
         single, multi = collect_predictions(model, loader, device, precision=precision)
         paths = write_submissions(single, multi, Path(args.out))
     except (UserError, CheckpointError, ValueError) as exc:

@@ -35,16 +35,17 @@ from torch.nn.parallel import DistributedDataParallel
 
 from .checkpoint import (CheckpointError, config_differences, load_checkpoint, load_model_state, save_checkpoint,
                          set_rng_state)
-from .cli import (add_config_args, config_from_args, given_config_fields, positive_float,
+from .cli import (add_config_args, add_speed_args, add_threads_arg, add_workers_arg, config_from_args,
+                  given_config_fields, positive_float,
                   positive_int)
 from .config import ConfigError, FFINetConfig
-from .data.dataset import atomic_write_text
+from .files import atomic_write_text
 from .data.errors import SceneError
 from .evaluate import evaluate_model
 from .losses import FFINetLoss
 from .model import FFINet
-from .runtime import (Distributed, Precision, UserError, add_speed_args, add_workers_arg, check_output_dir, add_threads_arg, configure_threads,
-                      loader_workers, make_loader, maybe_compile, open_split, pick_device)
+from .runtime import (Distributed, Precision, UserError, check_output_dir, configure_threads,
+                      keep_freed_memory, loader_workers, make_loader, maybe_compile, open_split, pick_device)
 
 LOSS_KEYS = ("total", "reg", "end", "cls", "init", "joint")
 #: the validation metric that picks ``best.pt``: the paper's headline metric.
@@ -131,7 +132,10 @@ class Trainer:
         self.net = maybe_compile(net, args.compile)
         self._open_data()
         # after preprocessing (its worker processes are gone): the cores other work leaves free
-        self.threads = configure_threads(args.threads, self.dist.world_size, quiet=not self.dist.is_main)
+        local = int(os.environ.get("LOCAL_WORLD_SIZE", self.dist.world_size))   # this machine's processes
+        self.threads = configure_threads(args.threads, local, quiet=not self.dist.is_main)
+        if self.device.type == "cpu":          # the allocator setting is for CPU tensors only
+            keep_freed_memory()
 
     # ------------------------------------------------------------------ setup
     def _resume_state(self) -> Dict:
@@ -156,6 +160,8 @@ class Trainer:
 
         def open_splits(workers: int, progress: bool) -> None:
             self.train_set = open_split(a.data_root, a.train_split, cfg, a.cache, workers, progress)
+            if a.train_scenes is not None:           # the first N scenes, by scenario id: a fixed subset
+                self.train_set = self.train_set[:a.train_scenes]
             self.val_set = open_split(a.data_root, a.val_split, cfg, a.cache, workers, progress) if has_val else None
         # One process preprocesses; the others wait, then read the cache. Whether it succeeded
         # is shared through a collective, so a bad data root stops every process, not just rank 0.
@@ -371,6 +377,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--data-root", required=True, help="folder holding <split>/<scenario_id>/ folders")
     parser.add_argument("--train-split", default="train")
     parser.add_argument("--val-split", default="val", help="validated after every epoch when it exists")
+    parser.add_argument("--train-scenes", type=positive_int, default=None,
+                        help="train on the first N scenes of the training split (by scenario id) only")
     parser.add_argument("--out", required=True, help="run folder: checkpoints and logs")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from last.pt")
     add_workers_arg(parser)

@@ -23,6 +23,7 @@ from .cli import add_inference_args, positive_int
 from .data.av2_reader import FOCAL_TRACK, SCORED_TRACK
 from .data.decompose import restore_agent_future, restore_agent_history, restore_lane_points
 from .evaluate import model_from_checkpoint
+from .model import decode
 from .runtime import UserError, check_output_dir, open_split, pick_device
 
 
@@ -109,7 +110,7 @@ def visualize(model, ds, ids: List[str], out_dir: Path, device) -> List[Path]:
     written = []
     for sid in ids:
         data = next(iter(DataLoader([ds[index[sid]]], batch_size=1)))
-        out = model(data.to(device))
+        out = decode(model, model(data.to(device)))
         out = type(out)(out.traj.cpu(), out.logits.cpu(), None if out.init_traj is None else out.init_traj.cpu())
         written.append(render(data.cpu(), out, out_dir / f"{sid}.png"))
     return written

@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED_AV2 = Path(os.environ.get("FFINET_SHARED", REPO.parent / "shared")) / "data" / "av2"
+SHARED_DATA = Path(os.environ.get("FFINET_SHARED", REPO.parent / "shared")) / "data"
+SHARED_AV2 = SHARED_DATA / "av2"
 SAMPLE_ID = "0a1e6f0a-1817-4a98-b02e-db8c9327d151"
 
 
@@ -20,6 +21,15 @@ def sample_dir() -> Path:
         pytest.skip(f"shared Argoverse 2 sample not found at {folder} "
                     "(set FFINET_SHARED to the folder holding data/av2)")
     return folder
+
+
+@pytest.fixture(scope="session")
+def real_roots():
+    """The shared folders of real Argoverse 2 scenario folders (``av2``, ``av2-more``), those present."""
+    roots = [p for p in (SHARED_DATA / "av2", SHARED_DATA / "av2-more") if p.is_dir()]
+    if not roots:
+        pytest.skip(f"no shared real Argoverse 2 scenes under {SHARED_DATA} (set FFINET_SHARED)")
+    return roots
 
 
 @pytest.fixture(scope="session")

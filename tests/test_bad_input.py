@@ -2,6 +2,7 @@
 and the rest of the split is still processed."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -196,3 +197,76 @@ def test_bad_scenes_do_not_stop_the_rest(tmp_path, capsys, monkeypatch):
     assert code == 1
     assert f"{len(BAD)} failed" in text and all(sid in text for sid in expected)
     assert main([str(tmp_path / "nowhere"), "--split", "val", "--no-progress"]) == 2
+
+
+UNWRITABLE_SCRIPT = r"""
+import contextlib, io, os, sys
+from ffinet_pyg import evaluate, predict, preprocess, train, visualize
+locked, data, ro_root = sys.argv[1:4]
+ckpt = os.path.join(locked, "missing.pt")
+cases = {
+    "evaluate": (evaluate.main, ["--data-root", data, "--baseline", "constant-velocity", "--out", f"{locked}/m.json"]),
+    "predict": (predict.main, ["--data-root", data, "--checkpoint", ckpt, "--out", f"{locked}/sub"]),
+    "visualize": (visualize.main, ["--data-root", data, "--checkpoint", ckpt, "--out", f"{locked}/figs"]),
+    "train": (train.main, ["--data-root", data, "--out", f"{locked}/run", "--epochs", "1"]),
+    "preprocess": (preprocess.main, [ro_root, "--split", "val", "--no-progress"]),
+}
+for name, (fn, argv) in cases.items():
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        try:
+            code = fn(argv)
+        except SystemExit as exc:
+            code = exc.code
+        except BaseException as exc:
+            code = f"raised {type(exc).__name__}"
+    print(name, code, (err.getvalue().strip().splitlines() or [""])[-1], sep="\t")
+"""
+
+
+def test_unwritable_places_are_one_error_line_for_an_ordinary_user(tmp_path, sample_dir):
+    """Run without the power to write anywhere (an ordinary user; as root, the same process with
+    its permission-override capabilities dropped): every command told to write where it cannot
+    says so in one line, exit 2, before the work, and preprocess of a read-only root whose fallback
+    cache place is unwritable too says where to put the cache."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+    import tempfile
+
+    if os.geteuid() == 0:
+        setpriv = shutil.which("setpriv")
+        if setpriv is None:
+            pytest.skip("running as root without setpriv: cannot drop the permission override")
+        prefix = [setpriv, "--inh-caps=-dac_override,-dac_read_search",
+                  "--bounding-set=-dac_override,-dac_read_search"]
+    else:
+        prefix = []
+    base = Path(tempfile.mkdtemp(prefix="ffinet-unwritable-"))
+    try:
+        locked = base / "locked"
+        locked.mkdir()
+        ro_root = base / "ro-root"
+        (ro_root / "val").mkdir(parents=True)
+        (ro_root / "val" / sample_dir.name).symlink_to(sample_dir)
+        script = base / "script.py"
+        script.write_text(UNWRITABLE_SCRIPT)
+        for folder in (locked, ro_root / "val", ro_root):
+            folder.chmod(0o555)
+        env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore", FFINET_CACHE=str(locked / "cache"))
+        res = subprocess.run(prefix + [sys.executable, str(script), str(locked), str(sample_dir.parent), str(ro_root)],
+                             capture_output=True, text=True, env=env, timeout=300)
+        assert res.returncode == 0, res.stderr[-3000:]
+        rows = {line.split("\t")[0]: line.split("\t")[1:] for line in res.stdout.strip().splitlines()}
+        assert set(rows) == {"evaluate", "predict", "visualize", "train", "preprocess"}, res.stdout
+        for name, (code, last) in rows.items():
+            assert code == "2", (name, code, last)
+            assert last.startswith("error: ") and "Traceback" not in last, (name, last)
+            assert "cannot write" in last, (name, last)
+        assert "FFINET_CACHE" in rows["preprocess"][1] and str(locked) in rows["preprocess"][1]
+    finally:
+        for p in [base, *base.rglob("*")]:
+            if p.is_dir() and not p.is_symlink():
+                p.chmod(0o755)
+        shutil.rmtree(base, ignore_errors=True)

@@ -18,10 +18,38 @@ from ffinet_pyg.checkpoint import load_checkpoint
 SMALL = ["--hidden", "32", "--batch-size", "4", "--no-progress"]
 
 
-def run_module(module, *args, env=None, timeout=600):
+def run_subprocess(module, *args, env=None, timeout=600):
+    """``python -m module args`` in a process of its own: for what needs one (a kill, torchrun)."""
     full_env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore", **(env or {}))
     return subprocess.run([sys.executable, "-m", module, *map(str, args)], capture_output=True, text=True,
                           env=full_env, timeout=timeout)
+
+
+def run_module(module, *args, env=None):
+    """``python -m module args`` run in this process (``module.main(argv)``), its exit status and
+    output captured like a subprocess's: the same code path without a fresh interpreter importing
+    torch each time. Threads and the environment are put back afterwards."""
+    import contextlib
+    import importlib
+    import io
+    import types
+
+    main = importlib.import_module(module).main
+    out, err = io.StringIO(), io.StringIO()
+    saved_env, threads = dict(os.environ), torch.get_num_threads()
+    os.environ.update({"OMP_NUM_THREADS": "1", **(env or {})})
+    torch.set_num_threads(1)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main([str(a) for a in args])
+            except SystemExit as exc:          # argparse errors
+                code = exc.code if isinstance(exc.code, int) else 1
+    finally:
+        os.environ.clear()
+        os.environ.update(saved_env)
+        torch.set_num_threads(threads)
+    return types.SimpleNamespace(returncode=code, stdout=out.getvalue(), stderr=err.getvalue())
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +101,10 @@ def test_train_evaluate_predict_visualize(data_root, tmp_path):
     keys = ["minADE_k1", "minFDE_k1", "MR_k1", "minADE_k6", "minFDE_k6", "MR_k6", "brier_minFDE_k6",
             "avgMinADE", "avgMinFDE", "actorMR", "actorCR", "avgBrierMinFDE", "num_scenarios"]
     assert all(np.isfinite(metrics[k]) for k in keys) and metrics["num_scenarios"] == 3
-    assert set(keys) <= set(metrics["baseline"])
+    assert set(metrics["baselines"]) == {"constant-velocity", "lane-following", "lane-paths"}
+    for name, base in metrics["baselines"].items():
+        assert set(keys) <= set(base) and base["num_scenarios"] == 3, name
+    assert metrics["split"] == "val" and "lane paths (K=6)" in res.stdout and "lane following" in res.stdout
     assert metrics["minFDE_k6"] <= metrics["minFDE_k1"]
     # the mode ranking is a decoding choice: any checkpoint runs with either, the K = 6 set unchanged
     res = run_module("ffinet_pyg.evaluate", "--data-root", data_root, "--split", "val", "--checkpoint",
@@ -253,8 +284,8 @@ def test_nan_loss_stops_before_overwriting_the_good_checkpoint(data_root, tmp_pa
 
 
 def test_amp_and_compile_run_on_cpu(data_root, tmp_path):
-    """--amp bf16 (and fp16, which falls back to bf16 on CPU) and --compile run train, evaluate and
-    predict on CPU. A bf16 forward stays close to the float32 one: the same model, in lower precision."""
+    """--amp bf16 (and fp16, which falls back to bf16 on CPU) runs train, evaluate and predict on CPU,
+    and train runs with --compile. A bf16 forward stays close to the float32 one: the same model, in lower precision."""
     from torch_geometric.data import Batch
 
     from ffinet_pyg import FFINet, FFINetConfig
@@ -262,8 +293,10 @@ def test_amp_and_compile_run_on_cpu(data_root, tmp_path):
     from ffinet_pyg.runtime import Precision
 
     run = tmp_path / "run"
+    # compiling is most of this test's time, so only train compiles (forward and backward); predict's
+    # --compile goes through the same runtime.maybe_compile
     res = run_module("ffinet_pyg.train", "--data-root", data_root, "--out", run, "--epochs", 1, *SMALL,
-                     "--amp", "fp16", "--compile", env={"FFINET_COMPILE_BACKEND": "eager"})
+                     "--amp", "fp16", "--compile", "--val-split", "none", env={"FFINET_COMPILE_BACKEND": "eager"})
     assert res.returncode == 0, res.stderr
     assert "fp16 needs CUDA; using bf16" in res.stdout
     summary = json.loads((run / "summary.json").read_text())
@@ -274,8 +307,7 @@ def test_amp_and_compile_run_on_cpu(data_root, tmp_path):
     assert res.returncode == 0, res.stderr
     assert np.isfinite(json.loads((tmp_path / "m.json").read_text())["minFDE_k6"])
     res = run_module("ffinet_pyg.predict", "--data-root", data_root, "--split", "val", "--checkpoint",
-                     run / "last.pt", "--amp", "bf16", "--compile", "--out", tmp_path / "sub",
-                     env={"FFINET_COMPILE_BACKEND": "eager"})
+                     run / "last.pt", "--amp", "bf16", "--out", tmp_path / "sub")
     assert res.returncode == 0, res.stderr
 
     cfg = FFINetConfig(hidden=32, lane_points=5)
@@ -474,7 +506,7 @@ def test_gpu_check_runs_its_whole_check_on_cpu(tmp_path):
     (synthetic AV2-size scene, float32 and bf16) goes through every step and writes its JSON."""
     script = Path(__file__).resolve().parents[1] / "benchmarks" / "gpu_check.py"
     out = tmp_path / "gpu_check.json"
-    res = subprocess.run([sys.executable, str(script), "--device", "cpu", "--batch", "1", "--steps", "1",
+    res = subprocess.run([sys.executable, str(script), "--device", "cpu", "--batch", "1", "--steps", "1", "--hidden", "16",
                           "--amp", "off", "bf16", "--data", str(tmp_path / "none"), "--out", str(out)],
                          capture_output=True, text=True, timeout=600,
                          env=dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore"))

@@ -128,9 +128,51 @@ def _assert_same_graph(a, b):
                 assert v == store_b[k], (key, k)
 
 
+def direct_graph(scenario_dir, cfg):
+    """A scene graph built straight from the files, bypassing the cache record: read ->
+    decompose -> tensors of the decomposed arrays -> topology and radius edges."""
+    import numpy as np
+
+    from ffinet_pyg.data import decompose, find_scenario_files, read_map, read_scenario
+    from ffinet_pyg.data.graph import L2L, add_radius_edges, lane_topology
+
+    parquet, map_json = find_scenario_files(scenario_dir)
+    dec = decompose(read_scenario(parquet), read_map(map_json), cfg)
+    data = HeteroData()
+    data.scenario_id, data.city = dec.scenario_id, dec.city
+    data.origin = torch.tensor(dec.origin, dtype=torch.float64).view(1, 2)
+    data.theta = torch.tensor([dec.theta], dtype=torch.float64)
+    a = dec.agent
+    agent = data["agent"]
+    agent.num_nodes = len(a["pos"])
+    for k in ("pos", "heading", "x", "y"):
+        agent[k] = torch.tensor(np.asarray(a[k]), dtype=torch.float32)
+    for k in ("x_mask", "y_mask", "loss_mask"):
+        agent[k] = torch.tensor(np.asarray(a[k]), dtype=torch.bool)
+    for k in ("object_type", "category"):
+        agent[k] = torch.tensor(np.asarray(a[k]).astype(np.int64))
+    agent.track_id = [str(t) for t in a["track_id"]]
+    ln = dec.lane
+    lane = data["lane"]
+    lane.num_nodes = len(ln["pos"])
+    for k in ("pos", "heading", "x"):
+        lane[k] = torch.tensor(np.asarray(ln[k]), dtype=torch.float32)
+    for k in ("lane_type", "left_mark", "right_mark", "turn", "segment_id"):
+        lane[k] = torch.tensor(np.asarray(ln[k]).astype(np.int64))
+    lane.is_intersection = torch.tensor(np.asarray(ln["is_intersection"], bool))
+    topo = dec.lane_topology
+    l2l = lane_topology(np.asarray(topo["successor"], np.int64).reshape(-1, 2), np.asarray(topo["left_neighbor"]),
+                        np.asarray(topo["right_neighbor"]), lane.pos, cfg.lane_points - 1, cfg.lane_dilations,
+                        lane_heading=lane.heading, neighbor_filter=cfg.lane_neighbor_filter,
+                        max_dist=cfg.lane_neighbor_max_dist, max_angle=cfg.lane_neighbor_max_angle)
+    data[L2L].edge_index, data[L2L].relation = l2l["edge_index"], l2l["relation"]
+    return add_radius_edges(data, cfg)
+
+
 def test_compact_cache_rebuilds_the_whole_graph_exactly(sample_dir, tmp_path):
-    """The cache keeps no edges and no lane nodes; what loading rebuilds equals the graph
-    built straight from the files, every tensor bit for bit (the real scene and a synthetic one)."""
+    """The cache keeps no edges and no lane nodes; what loading rebuilds equals the graph built
+    straight from the files without the cache record (:func:`direct_graph`), every tensor bit for
+    bit (the real scene and a synthetic one)."""
     from ffinet_pyg.data.synthetic import write_synthetic_scenario
 
     root = tmp_path / "root"
@@ -144,6 +186,7 @@ def test_compact_cache_rebuilds_the_whole_graph_exactly(sample_dir, tmp_path):
         assert raw["version"] == dataset_mod.FORMAT_VERSION
         flat = repr(raw["record"].keys()) + repr(raw["record"]["agent"].keys())
         assert "edge_index" not in flat and "lane" not in raw["record"]     # segments only
+        _assert_same_graph(ds[i], direct_graph(root / "val" / sid, cfg))
         _assert_same_graph(ds[i], process_scene(root / "val" / sid, cfg))
 
 
@@ -208,3 +251,52 @@ def test_a_dead_preprocessing_worker_is_an_error_not_a_hang(synthetic_root, tmp_
     assert res.returncode != 0
     assert "PreprocessError" in res.stderr and "worker process died" in res.stderr
     assert "a rerun resumes" in res.stderr and "__main__" in res.stderr
+
+
+ORPHAN_SCRIPT = r"""
+import time
+from ffinet_pyg.data import dataset
+
+if __name__ == "__main__":
+    with dataset.worker_pool(2) as pool:
+        futures = [pool.submit(time.sleep, 120) for _ in range(2)]
+        time.sleep(1.0)                           # both workers started and busy
+        print(" ".join(str(pid) for pid in pool._processes), flush=True)
+        time.sleep(120)
+"""
+
+
+def test_preprocessing_workers_end_when_their_parent_is_killed(tmp_path):
+    """SIGKILL of the process that runs preprocessing (no clean-up runs) ends its worker processes
+    within seconds, instead of leaving them holding CPU and files."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    def alive(pid):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+        except OSError:
+            return True
+
+    script = tmp_path / "pool.py"
+    script.write_text(ORPHAN_SCRIPT)
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True,
+                            env=dict(os.environ, OMP_NUM_THREADS="1"))
+    try:
+        workers = [int(p) for p in proc.stdout.readline().split()]
+        assert len(workers) == 2 and all(alive(p) for p in workers)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        deadline = time.time() + 10
+        while time.time() < deadline and any(alive(p) for p in workers):
+            time.sleep(0.1)
+        assert not any(alive(p) for p in workers), "workers outlived their killed parent"
+    finally:
+        proc.kill()

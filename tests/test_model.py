@@ -259,13 +259,13 @@ def test_table_x_parameter_counts_within_15_percent():
 @pytest.mark.slow
 def test_model_fits_one_small_scene(synthetic_graphs):
     torch.manual_seed(0)
-    cfg = dataclasses.replace(SMALL, hidden=64)
+    cfg = dataclasses.replace(SMALL, actor_channels=(16, 32, 32))   # the main job's CPU widths
     model = FFINet(cfg)
     loss_fn = FFINetLoss(cfg)
     batch = batch_of(synthetic_graphs[:1])
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)     # the paper's learning rate
     first = None
-    for step in range(200):
+    for step in range(100):
         opt.zero_grad()
         loss = loss_fn(model(batch), batch)["total"]
         loss.backward()
@@ -295,23 +295,54 @@ def test_min_risk_ranking_against_brute_force():
         torch.testing.assert_close(ranked[i], expected)
 
 
-def test_mode_ranking_applies_in_eval_only(real_graph):
-    """Training sees the predictor's own scores; eval ranks them (min_risk) or not (probability)."""
+def test_forward_never_ranks_decode_does(real_graph):
+    """``forward`` gives the predictor's own scores in training and in eval mode alike (so a loss in
+    eval mode sees what training sees); :meth:`FFINet.decode` ranks them by ``mode_ranking``."""
+    from ffinet_pyg.model import decode
+    from ffinet_pyg.modules.predictor import rank_min_risk
+
     torch.manual_seed(0)
     model = FFINet(SMALL)
     batch = batch_of([real_graph])
     with torch.no_grad():
-        raw = model(batch)
+        train_out = model(batch)
         model.eval()
-        ranked = model(batch)
-        model.config = dataclasses.replace(SMALL, mode_ranking="probability")
-        plain = model(batch)
-    torch.testing.assert_close(plain.traj, ranked.traj)
-    torch.testing.assert_close(plain.logits.sort(-1).values, ranked.logits.sort(-1).values)
-    from ffinet_pyg.modules.predictor import rank_min_risk
-    torch.testing.assert_close(ranked.logits, rank_min_risk(plain.traj, plain.logits))
-    assert raw.logits.shape == plain.logits.shape
+        eval_out = model(batch)
+    # the same function in both modes (LayerNorm only: no dropout, no batch statistics)
+    torch.testing.assert_close(eval_out.logits, train_out.logits)
+    torch.testing.assert_close(eval_out.traj, train_out.traj)
+    ranked = model.decode(eval_out)
+    torch.testing.assert_close(ranked.logits, rank_min_risk(eval_out.traj, eval_out.logits))
+    assert not torch.equal(ranked.logits, eval_out.logits)      # min-risk swapped some scores
+    torch.testing.assert_close(ranked.traj, eval_out.traj)
+    model.config = dataclasses.replace(SMALL, mode_ranking="probability")
+    assert model.decode(eval_out) is eval_out
+    assert decode(torch.nn.Identity(), eval_out) is eval_out   # a model without a decode step
+    loss_eval = FFINetLoss(SMALL)(eval_out, batch)["total"]
+    loss_train = FFINetLoss(SMALL)(train_out, batch)["total"]
+    torch.testing.assert_close(loss_eval, loss_train)
     assert FFINetConfig.paper_faithful().mode_ranking == "probability"
+
+
+@pytest.mark.parametrize("parts", [(True, True, True), (True, False, False), (True, True, False)])
+def test_future_feedback_counts_o_once(real_graph, parts):
+    """Blocks whose interaction terms are zero leave ``f_i = o_i``: with residual blocks (which carry
+    ``o_i`` through the chain) as without (``f_i = o_i + f^f_i``, the paper's form), never ``2 o_i``."""
+    from ffinet_pyg.modules.future_feedback import FutureFeedback
+
+    torch.manual_seed(0)
+    batch = batch_of([real_graph])
+    n, h = batch["agent"].num_nodes, 16
+    e_v, o = torch.randn(n, h), torch.randn(n, h)
+    for residual in (True, False):
+        ff = FutureFeedback(h, 60, *parts, residual=residual, actor_channels=(8, 8, 8))
+        blocks = [b for b in (ff.feedback, ff.future, ff.feedforward) if b is not None]
+        with torch.no_grad():
+            for b in blocks:                 # each block's interaction term I(...) = 0
+                b.update_mlp.lin2.weight.zero_()
+                b.update_mlp.lin2.bias.zero_()
+            f, _ = ff(e_v, o, batch)
+        torch.testing.assert_close(f, o)   # I = 0: f_i = o_i (+ 0), once, with or without residuals
 
 
 def test_actor_channels_set_both_trajectory_encoders():

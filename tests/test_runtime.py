@@ -13,28 +13,127 @@ def restore_threads():
     torch.set_num_threads(before)
 
 
-def test_threads_leave_busy_cores_alone(monkeypatch, restore_threads, capsys):
+def test_usable_cores_take_affinity_and_the_cgroup_quota(tmp_path):
+    from ffinet_pyg.runtime import threads
+
+    assert threads.usable_cores({0, 1, 2, 3}, quota=None) == 4
+    assert threads.usable_cores(set(range(64)), quota=2.0) == 2         # unpinned, CPU quota of 2
+    assert threads.usable_cores(set(range(64)), quota=1.5) == 2         # rounded up
+    assert threads.usable_cores({5, 6}, quota=8.0) == 2                 # pinned below the quota
+    (tmp_path / "cpu.max").write_text("150000 100000\n")
+    assert threads.cgroup_cpu_limit(tmp_path) == 1.5
+    (tmp_path / "cpu.max").write_text("max 100000\n")
+    assert threads.cgroup_cpu_limit(tmp_path) is None
+    v1 = tmp_path / "v1"
+    (v1 / "cpu").mkdir(parents=True)
+    (v1 / "cpu" / "cpu.cfs_quota_us").write_text("300000\n")
+    (v1 / "cpu" / "cpu.cfs_period_us").write_text("100000\n")
+    assert threads.cgroup_cpu_limit(v1) == 3.0
+    (v1 / "cpu" / "cpu.cfs_quota_us").write_text("-1\n")
+    assert threads.cgroup_cpu_limit(v1) is None
+
+
+def _stat(per_cpu):
+    """/proc/stat text with ``{cpu: (busy, idle)}`` jiffies."""
+    lines = ["cpu  1 2 3 4 5 6 7 8 9 10"]
+    lines += [f"cpu{c} {b} 0 0 {i} 0 0 0 0 0 0" for c, (b, i) in sorted(per_cpu.items())]
+    return "\n".join(lines + ["intr 1 2 3"]) + "\n"
+
+
+def test_busy_cores_count_only_this_process_s_cores():
+    """The host's other cores may be saturated; only the cores of this process's affinity count."""
+    from ffinet_pyg.runtime import threads
+
+    before = {0: (0, 0), 1: (0, 0), 2: (0, 0), 3: (0, 0)}
+    after = {0: (100, 0), 1: (25, 75), 2: (0, 100), 3: (100, 0)}   # 0, 3 full; 1 a quarter; 2 idle
+    texts = iter([_stat(before), _stat(after)])
+    assert threads.busy_cores({1, 2}, interval=0.0, read=lambda: next(texts)) == pytest.approx(0.25)
+    texts = iter([_stat(before), _stat(after)])
+    assert threads.busy_cores({0, 1, 2, 3}, interval=0.0, read=lambda: next(texts)) == pytest.approx(2.25)
+    texts = iter(["garbage", "garbage"])
+    assert threads.busy_cores({0}, interval=0.0, read=lambda: next(texts)) is None
+    real = threads.busy_cores(interval=0.05)                       # the real counters can be read here
+    assert real is not None and 0.0 <= real <= len(threads._affinity())
+
+
+def test_thread_choice():
+    from ffinet_pyg.runtime.threads import choose_threads
+
+    assert choose_threads(4, 2.2) == 2          # a busy neighbour keeps two cores
+    assert choose_threads(4, 0.0) == 4          # a quiet machine: every core
+    assert choose_threads(4, 9.0) == 1          # never below one
+    assert choose_threads(4, None) == 4         # counters unreadable
+    # torchrun: the job's own processes share the cores, measured load is not subtracted again
+    assert choose_threads(8, None, processes=2) == 4
+    assert choose_threads(2, None, processes=4) == 1
+
+
+def test_configure_threads(monkeypatch, restore_threads, capsys):
+    from ffinet_pyg.runtime import threads
+
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
-    monkeypatch.setattr(runtime.os, "sched_getaffinity", lambda _pid: set(range(4)))
-    monkeypatch.setattr(runtime, "runnable_elsewhere", lambda: 2.2)
-    assert runtime.configure_threads() == 2 and torch.get_num_threads() == 2
+    monkeypatch.setattr(threads, "usable_cores", lambda: 4)
+    monkeypatch.setattr(threads, "busy_cores", lambda: 2.2)
+    assert threads.configure_threads() == 2 and torch.get_num_threads() == 2
     assert "using 2 torch thread(s)" in capsys.readouterr().out
-    monkeypatch.setattr(runtime, "runnable_elsewhere", lambda: 0.0)
-    assert runtime.configure_threads() == 4 and capsys.readouterr().out == ""     # quiet: every core
-    assert runtime.configure_threads(processes=2) == 2                             # torchrun shares them
-    monkeypatch.setattr(runtime, "runnable_elsewhere", lambda: 9.0)
-    assert runtime.configure_threads(quiet=True) == 1                              # never below one
-    assert runtime.configure_threads(3) == 3                                       # --threads wins
+    monkeypatch.setattr(threads, "busy_cores", lambda: pytest.fail("torchrun measures no load"))
+    assert threads.configure_threads(processes=2) == 2
+    assert threads.configure_threads(3) == 3                                       # --threads wins
     with pytest.raises(runtime.UserError, match="--threads must be at least 1"):
-        runtime.configure_threads(0)
+        threads.configure_threads(0)
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
     torch.set_num_threads(1)
-    assert runtime.configure_threads() == 1                                        # the user's choice stays
+    assert threads.configure_threads() == 1                                        # the user's choice stays
 
 
-def test_runnable_elsewhere_reads_proc():
-    busy = runtime.runnable_elsewhere(samples=2, interval=0.0)
-    assert busy is None or busy >= 0
+MEMORY_SCRIPT = r"""
+import importlib.util, sys
+spec = importlib.util.spec_from_file_location("memory", sys.argv[1])
+memory = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(memory)
+def rss_mb():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * 4096 / 2**20
+took = memory.keep_freed_memory() if sys.argv[2] == "keep" else False
+base = rss_mb()
+block = bytearray(64 * 2**20)        # one large allocation, touched, then freed
+del block
+print(took, round(rss_mb() - base))
+"""
+
+
+def test_keep_freed_memory_keeps_freed_blocks_and_is_not_a_thread_setting(monkeypatch, tmp_path):
+    """Where glibc is the allocator, a freed 64 MB block stays in the process with the setting and
+    goes back to the system without it; ``FFINET_MALLOC=system`` leaves malloc alone; and
+    ``configure_threads`` does not touch the allocator (the commands call it on CPU only)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from ffinet_pyg.runtime import memory, threads
+
+    script = tmp_path / "mem.py"
+    script.write_text(MEMORY_SCRIPT)
+    path = str(Path(memory.__file__))
+
+    def run(mode, **env):
+        import os
+        out = subprocess.run([sys.executable, str(script), path, mode], capture_output=True, text=True,
+                             env={**os.environ, **env}, check=True).stdout.split()
+        return out[0] == "True", int(out[1])
+
+    took, kept = run("keep")
+    if not took:
+        pytest.skip("not glibc: mallopt is not available, malloc stays as it is")
+    assert kept >= 60
+    assert run("plain")[1] <= 4
+    assert run("keep", FFINET_MALLOC="system") == (False, run("keep", FFINET_MALLOC="system")[1])
+    assert run("keep", FFINET_MALLOC="system")[1] <= 4
+    called = []
+    monkeypatch.setattr(memory, "_set_malloc_options", lambda: called.append(1) or True)
+    monkeypatch.setattr(memory, "_MALLOC_SET", None)
+    threads.configure_threads(2)
+    assert not called
 
 
 def test_precision_modes_on_cpu(capsys):
@@ -121,10 +220,11 @@ def test_loader_workers_auto_feeds_a_gpu_and_keeps_cpu_runs_as_they_were(monkeyp
     import argparse
 
     from ffinet_pyg.cli import workers_count
+    from ffinet_pyg.runtime import loading
 
     cuda, cpu = torch.device("cuda"), torch.device("cpu")
     for cores, processes, want in ((16, 1, 8), (16, 4, 3), (4, 1, 3), (2, 2, 1), (1, 1, 1)):
-        monkeypatch.setattr(runtime.os, "cpu_count", lambda c=cores: c)
+        monkeypatch.setattr(loading, "usable_cores", lambda c=cores: c)
         assert runtime.loader_workers(None, cuda, processes) == want, (cores, processes)
     assert runtime.loader_workers(None, cpu) == 0
     assert runtime.loader_workers(3, cuda) == 3 and runtime.loader_workers(0, cuda) == 0

@@ -19,7 +19,8 @@ pytestmark = pytest.mark.slow
 @pytest.fixture(scope="module")
 def generated(tmp_path_factory):
     root = tmp_path_factory.mktemp("sumo")
-    summary = generate(root / "a", {"train": 12, "val": 4, "test": 2}, seed=3, workers=2, per_job=12, progress=False)
+    summary = generate(root / "a", {"train": 12, "val": 4, "test": 2, "holdout": 2}, seed=3, workers=2, per_job=12,
+                       progress=False)
     return root, summary
 
 
@@ -29,10 +30,16 @@ def folders(split_dir):
 
 def test_layout_and_determinism(generated):
     root, summary = generated
-    assert summary["splits"] == {"train": 12, "val": 4, "test": 2}
-    again = generate(root / "b", {"train": 12, "val": 4, "test": 2}, seed=3, workers=1, per_job=12, progress=False)
-    assert again["splits"] == summary["splits"]
-    for split in ("train", "val", "test"):
+    assert summary["splits"] == {"train": 12, "val": 4, "test": 2, "holdout": 2}
+    # the same seed with another number of workers: the same files (two splits, to save time)
+    again = generate(root / "b", {"val": 4, "holdout": 2}, seed=3, workers=1, per_job=12, progress=False)
+    assert again["splits"] == {"train": 0, "val": 4, "test": 0, "holdout": 2}
+    test_split = folders(root / "a" / "test")
+    assert not (test_split[0] / f"scenario_{test_split[0].name}.parquet").read_bytes() == b""
+    assert read_scenario(find_scenario_files(test_split[0])[0]).num_steps == 50       # observed only
+    holdout = folders(root / "a" / "holdout")
+    assert read_scenario(find_scenario_files(holdout[0])[0]).num_steps == 110         # futures kept
+    for split in ("val", "holdout"):
         a, b = folders(root / "a" / split), folders(root / "b" / split)
         assert [p.name for p in a] == [p.name for p in b]
         for fa, fb in zip(a, b):
@@ -130,7 +137,7 @@ def test_stats_command_on_generated_and_real_data(generated, sample_dir, tmp_pat
         assert label in text
     sim, real = json.loads(out.read_text())
     assert sim["av_share"] == 1.0 and real["av_share"] == 1.0 and real["scenes"] == 1
-    assert sim["scenes"] == 18 and not sim["failed"]
+    assert sim["scenes"] == 20 and not sim["failed"]
     assert 0.05 < sim["stationary_jitter_m"]["median"] < 0.4, sim["stationary_jitter_m"]
     assert sim["by_category_per_scene"]["focal"] == 1.0
     assert sim_main(["stats", str(tmp_path / "nothing-here")]) == 2
@@ -173,12 +180,25 @@ def test_main_job_end_to_end(tmp_path, monkeypatch):
     from ffinet_pyg import main as main_job
 
     monkeypatch.chdir(tmp_path)
-    code = main_job.main(["--train", "8", "--val", "4", "--minutes", "0.1", "--figures", "1", "--workers", "1"])
+    from ffinet_pyg.data.synthetic import write_synthetic_scenario
+
+    extra = tmp_path / "real-like"                       # a folder of scenario folders, no split level
+    for i in range(2):
+        write_synthetic_scenario(extra, f"x-{i}", seed=i, num_agents=8, num_roads=2, segments_per_lane=4)
+    code = main_job.main(["--train", "8", "--val", "4", "--holdout", "4", "--minutes", "0.1", "--figures", "1",
+                          "--workers", "1", "--also-eval", str(extra)])
     assert code == 0
     out = tmp_path / "runs" / "main"
     summary = json.loads((out / "summary.json").read_text())
     assert summary["preset"] == "cpu" and np.isfinite(summary["minFDE_k6_vs_constant_velocity"])
-    assert "constant velocity" in (out / "metrics.txt").read_text()
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["split"] == "holdout" and metrics["selection_split"] == "val"
+    assert set(metrics["baselines"]) == {"constant-velocity", "lane-following", "lane-paths"}
+    assert set(summary["vs_strongest_baseline"]) >= {"minFDE_k6", "minFDE_k1"}
+    text = (out / "metrics.txt").read_text()
+    assert "constant velocity" in text and "lane paths (K=6)" in text and "strongest baseline" in text
+    assert str(extra) in text and str(extra) in summary["also_eval"]
+    assert json.loads(next((out / "also_eval").glob("*.json")).read_text())["num_scenarios"] == 2
     assert len(list((out / "figures").glob("*.png"))) == 1
     assert (out / "run" / "best.pt").is_file() and (tmp_path / "data" / "sumo-v2" / "generation.json").is_file()
 

@@ -40,32 +40,13 @@ from .av2_reader import find_scenario_files, read_map, read_scenario
 from .decompose import decompose
 from .errors import SceneError
 from .graph import graph_from_record, scene_record
+from ..files import atomic_torch_save, atomic_write_text, cannot_write_in  # noqa: F401  (re-exported)
 
 PathLike = Union[str, Path]
 INDEX_FILE = "index.json"
 #: below this many scenes per worker, processing stays in the calling process.
 MIN_SCENES_PER_WORKER = 16
 FORMAT_VERSION = CACHE_FORMAT
-
-
-# ------------------------------------------------------------------- files
-def atomic_torch_save(obj, path: PathLike) -> None:
-    """``torch.save`` to a temp file in the same folder, then rename over ``path``."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
-def atomic_write_text(text: str, path: PathLike) -> None:
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def load_scene(path: PathLike) -> HeteroData:
@@ -125,8 +106,58 @@ class PreprocessError(RuntimeError):
     """Preprocessing stopped for a reason outside any one scene (a worker process died)."""
 
 
-def _init_worker() -> None:
+def _init_worker(parent_pid: int) -> None:
     torch.set_num_threads(1)
+    end_with_parent(parent_pid)
+
+
+def worker_pool(workers: int):
+    """The process pool preprocessing runs in: an executor, not ``mp.Pool`` (a Pool replaces a worker
+    that dies, killed for memory, crashing in a reader, or started by a script without a
+    ``__main__`` guard, and waits forever), one torch thread a worker, every worker ending with
+    this process (:func:`end_with_parent`)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+    return ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(os.getpid(),))
+
+
+def end_with_parent(parent_pid: int, interval: float = 0.5) -> None:
+    """Make this worker process end when the process that started the work (``parent_pid``) does,
+    even by SIGKILL, which runs no clean-up: a pool's workers would otherwise go on, holding CPU
+    and files. On Linux the kernel sends SIGKILL when the worker's parent dies (``PR_SET_PDEATHSIG``;
+    under forkserver the parent is the fork server, which exits when the main process does); and
+    everywhere a daemon thread checks every ``interval`` seconds that ``parent_pid`` still lives, as
+    PyTorch's DataLoader workers watch theirs."""
+    import signal
+    import sys
+    import threading
+
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGKILL))   # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):
+            pass
+
+    direct_parent = os.getppid()
+
+    def gone(pid: int) -> bool:
+        if not _pid_alive(pid):
+            return True
+        try:                                   # a killed process stays a zombie until reaped
+            return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+        except (OSError, IndexError):
+            return False
+
+    def watch() -> None:
+        while True:
+            time.sleep(interval)
+            if os.getppid() != direct_parent or gone(parent_pid):
+                os._exit(1)
+    threading.Thread(target=watch, name="ffinet-parent-watch", daemon=True).start()
 
 
 def _process_one(args: Tuple[str, str, Dict]) -> Tuple[str, Optional[str], Dict[str, int]]:
@@ -186,7 +217,15 @@ def process_split(raw_dir: PathLike, out_dir: PathLike, cfg: FFINetConfig,
     raw_dir, out_dir = Path(raw_dir), Path(out_dir)
     if not raw_dir.is_dir():
         raise FileNotFoundError(f"{raw_dir}: split folder not found")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        why = cannot_write_in(out_dir)
+    except OSError as exc:
+        why = exc.strerror or str(exc)
+    if why is not None:
+        raise PreprocessError(f"{out_dir}: cannot write the scene cache there ({why}); give a writable folder "
+                              "with --cache DIR, or set FFINET_CACHE (the cache of a read-only data root goes "
+                              "under it)")
     remove_stale_temp_files(out_dir)
     scenes = sorted(p for p in raw_dir.iterdir() if p.is_dir())
     if not scenes:
@@ -205,16 +244,10 @@ def process_split(raw_dir: PathLike, out_dir: PathLike, cfg: FFINetConfig,
         bar = tqdm(total=len(todo), desc=f"preprocess {raw_dir.name}", unit="scene",
                    disable=not progress, dynamic_ncols=True)
         if workers > 1:
-            import multiprocessing as mp
-
-            from concurrent.futures import ProcessPoolExecutor
             from concurrent.futures.process import BrokenProcessPool
 
-            # an executor, not mp.Pool: a Pool replaces a worker that dies (killed for memory, a
-            # crash in a reader, a calling script without a __main__ guard) and waits forever
-            ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
             try:
-                with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker) as pool:
+                with worker_pool(workers) as pool:
                     _collect(pool.map(_process_one, todo, chunksize=8), summary, bar)
             except BrokenProcessPool:
                 bar.close()
@@ -250,14 +283,16 @@ def _collect(results, summary: ProcessSummary, bar) -> None:
 
 
 def _writable(path: Path) -> bool:
-    # root passes os.access on folders without write bits: honour the bits too.
-    return os.access(path, os.W_OK) and bool(path.stat().st_mode & 0o222)
+    # a folder without write bits counts as read-only even for root (who could write there), so that
+    # a data folder marked read-only is never written into; otherwise the write itself decides
+    return path.is_dir() and bool(path.stat().st_mode & 0o222) and cannot_write_in(path) is None
 
 
 def default_cache_root(root: PathLike) -> Path:
-    """``<root>/processed`` where ``root`` is writable, else a per-root user cache."""
+    """``<root>/processed`` where ``root`` is writable, else a per-root user cache under
+    ``FFINET_CACHE`` (default ``~/.cache/ffinet_pyg``)."""
     root = Path(root).resolve()
-    if _writable(root):
+    if (root / "processed").is_dir() and _writable(root / "processed") or _writable(root):
         return root / "processed"
     base = Path(os.environ.get("FFINET_CACHE", Path.home() / ".cache" / "ffinet_pyg"))
     return base / hashlib.sha1(str(root).encode()).hexdigest()[:10]

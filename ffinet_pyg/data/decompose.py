@@ -16,10 +16,11 @@ and :func:`restore_lane_points` invert the decomposition back to city
 coordinates. The origin and the scene rotation are kept in float64, so city
 coordinates of several kilometres come back to well under a millimetre.
 
-Conventions (``DESIGN.md``): agent frame origin at :math:`\mathbf{p}^T_i`, x-axis
-along :math:`\theta_i`, the direction of :math:`\mathbf{p}^T_i - \mathbf{p}^{T-1}_i`
-when the agent moved at least ``heading_min_step`` metres, else the recorded
-heading. A lane node's heading is the direction of its own vector, so its vector
+Conventions (``docs/design.md``): agent frame origin at :math:`\mathbf{p}^T_i`, x-axis
+along :math:`\theta_i`, the direction of the chord :math:`\mathbf{p}^T_i - \mathbf{p}^{T-k}_i` over
+the last ``heading_window`` steps (5; the paper's last displacement is ``heading_window=1``)
+when the agent moved on average at least ``heading_min_step`` metres a step, else the recorded
+heading (:func:`agent_headings`). A lane node's heading is the direction of its own vector, so its vector
 in its own frame is ``(length, 0)``. Argoverse 2 lanes have no turn-direction
 attribute: it is derived from the total heading change along each lane segment
 (left / right beyond ``turn_threshold``, else none).
@@ -74,10 +75,26 @@ class DecomposedScene:
 
 
 def agent_headings(position: np.ndarray, valid: np.ndarray, recorded: np.ndarray,
-                   t: int, min_step: float) -> np.ndarray:
-    """Heading at step ``t``: last displacement where it is long enough, else recorded."""
-    disp = position[:, t] - position[:, t - 1]
-    moved = valid[:, t - 1] & (np.hypot(disp[:, 0], disp[:, 1]) >= min_step)
+                   t: int, min_step: float, window: int = 1) -> np.ndarray:
+    r"""Heading at step ``t``: the direction of the chord :math:`\mathbf{p}^t - \mathbf{p}^{t-k}`,
+    ``k`` the farthest step back within ``window`` at which the agent was observed, where that
+    chord is at least ``min_step * k`` metres long (on average ``min_step`` a step); else the
+    recorded heading. ``window=1`` is the paper's last displacement. A longer window keeps a
+    parked object's frame off its tracker jitter: on the three shared real Argoverse 2 scenes, 2 of
+    27 agents that stand still get a frame more than 30 degrees off their recorded heading with one
+    step and none with 2 to 10, while a moving agent's heading moves little from its direction of
+    travel (90th percentile 4.3 degrees with one step, 5.4 with five;
+    ``benchmarks/agent_frames.py``)."""
+    n = position.shape[0]
+    k = np.zeros(n, dtype=np.int64)
+    for back in range(1, max(1, window) + 1):          # a handful of steps, vectorised over agents
+        if t - back < 0:
+            break
+        k = np.where(valid[:, t - back], back, k)
+    has = k > 0
+    prev = position[np.arange(n), t - np.maximum(k, 1)]
+    disp = position[:, t] - prev
+    moved = has & (np.hypot(disp[:, 0], disp[:, 1]) >= min_step * np.maximum(k, 1))
     return np.where(moved, np.arctan2(disp[:, 1], disp[:, 0]), recorded[:, t])
 
 
@@ -101,7 +118,7 @@ def decompose_agents(scen: ScenarioArrays, cfg: FFINetConfig):
         pos = np.concatenate([pos, np.zeros((len(pos), T + Tp - steps, 2))], 1)
         valid = np.concatenate([valid, np.zeros((len(valid), T + Tp - steps), bool)], 1)
     pos, valid = pos[:, :T + Tp], valid[:, :T + Tp]
-    theta = agent_headings(pos, valid, scen.heading[keep], cur, cfg.heading_min_step)
+    theta = agent_headings(pos, valid, scen.heading[keep], cur, cfg.heading_min_step, cfg.heading_window)
     p_cur = pos[:, cur]
 
     f = int(np.flatnonzero(np.flatnonzero(keep) == focal[0])[0])

@@ -1,6 +1,6 @@
 """Scene graphs: a decomposed scene as a PyG ``HeteroData``.
 
-Node types ``agent`` and ``lane``. Edge types (``DESIGN.md``):
+Node types ``agent`` and ``lane``. Edge types (``docs/design.md``):
 
 * ``('agent', 'a2l', 'lane')``: agents within ``radius_a2l`` (7 m) of a lane node;
 * ``('lane', 'l2a', 'agent')``: lane nodes within ``radius_l2a`` (6 m) of an agent;

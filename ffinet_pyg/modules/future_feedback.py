@@ -17,7 +17,9 @@ structure) reads its step vectors. As in the final predictor, the Linear gives s
 :math:`\hat{\mathbf{p}}^c_i` is their running sum. Ablations (Table VIII) drop interactions from the end of the
 chain: with only feedback, :math:`\mathbf{f}_i = \mathbf{o}_i + \mathbf{f}^b_i`; with feedback and
 future, :math:`\mathbf{f}_i = \mathbf{o}_i + \mathbf{f}^u_i`. A chain whose interaction is off
-passes its input on unchanged.
+passes its input on unchanged. With residual blocks (``interaction_residual``) each block already
+adds its target, so the chain's output :math:`\mathbf{o}_i + \mathcal{I}^{(1)} + \mathcal{I}^{(2)} +
+\mathcal{I}^{(3)}` is :math:`\mathbf{f}_i` itself: :math:`\mathbf{o}_i` counts once.
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ class FutureFeedback(nn.Module):
         self.feedback = RelativeInteraction(hidden, hidden, **block) if feedback else None
         self.future = RelativeInteraction(hidden, hidden, **block) if future else None
         self.feedforward = RelativeInteraction(hidden, hidden, **block) if feedforward else None
+        self.residual = residual and any(m is not None for m in (self.feedback, self.future, self.feedforward))
 
     def initial_prediction(self, e_v: Tensor) -> Tensor:
         # the running sum in float32 whatever the model's dtype (positions reach tens of metres)
@@ -65,4 +68,8 @@ class FutureFeedback(nn.Module):
             h = self.future(h, **edges)                       # f^u
         if self.feedforward is not None:
             h = self.feedforward((o, h), **edges)             # f^f: targets f^u_i, sources o_j
+        if self.residual:
+            # residual blocks already carry o_i through the chain (h = o + I1 + I2 + I3): adding it
+            # again would give 2 o_i
+            return h, init
         return o + h, init

@@ -1,10 +1,11 @@
-"""``python -m ffinet_pyg.sim generate --out DIR --train N --val M [--test K] --seed S [--workers W]``
+"""``python -m ffinet_pyg.sim generate --out DIR --train N --val M [--holdout H] [--test K] --seed S [--workers W]``
 ``python -m ffinet_pyg.sim stats ROOT [ROOT2] [--max-scenes N] [--out STATS.json]``
 
 Simulates traffic with Eclipse SUMO and writes it in the Argoverse 2 motion-forecasting layout,
 ``DIR/<split>/<scenario_id>/scenario_<id>.parquet`` and ``log_map_archive_<id>.json``, so that
 ``AV2Dataset(DIR, split)`` and every ``python -m ffinet_pyg.<command>`` read it unchanged.
-A rerun into the same folder resumes. Needs the ``[sim]`` extra (eclipse-sumo, libsumo).
+``holdout`` is a labelled test split (futures kept, nothing selected on it); ``test`` is
+observed-only, as Argoverse 2's. A rerun into the same folder resumes. Needs the ``[sim]`` extra (eclipse-sumo, libsumo).
 
 ``stats`` summarises one or more dataset roots side by side (agents by type and category, track
 lengths, speeds, accelerations, heading rates, stationary jitter, lanes, the AV track): simulated
@@ -29,7 +30,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     gen.add_argument("--out", required=True)
     gen.add_argument("--train", type=nonnegative_int, default=0)
     gen.add_argument("--val", type=nonnegative_int, default=0)
-    gen.add_argument("--test", type=nonnegative_int, default=0)
+    gen.add_argument("--test", type=nonnegative_int, default=0, help="observed-only scenarios (no futures)")
+    gen.add_argument("--holdout", type=nonnegative_int, default=0, help="labelled test scenarios (futures kept)")
     gen.add_argument("--seed", type=int, default=0)
     gen.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1)
     gen.add_argument("--per-job", type=positive_int, default=200, help="scenarios cut from one simulation")
@@ -50,9 +52,9 @@ def main(argv: Optional[List[str]] = None) -> int:
         return main_stats(args.roots, args.max_scenes, args.out, not args.no_progress)
     from .generate import GenerateError, generate, report
 
-    counts = {"train": args.train, "val": args.val, "test": args.test}
+    counts = {"train": args.train, "val": args.val, "test": args.test, "holdout": args.holdout}
     if not any(counts.values()):
-        print("error: nothing to generate (give --train, --val and/or --test)", file=sys.stderr)
+        print("error: nothing to generate (give --train, --val, --holdout and/or --test)", file=sys.stderr)
         return 2
     try:
         summary = generate(args.out, counts, args.seed, args.workers, args.per_job, not args.no_progress,

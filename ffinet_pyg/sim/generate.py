@@ -31,7 +31,10 @@ import numpy as np
 
 from .scenarios import GENERATOR_VERSION  # numpy only: importing it needs no simulator
 
-SPLITS = ("train", "val", "test")
+#: ``holdout`` is a labelled test split (futures kept): the main job reports on it, having selected its
+#: checkpoint on ``val``; ``test`` is observed-only, as Argoverse 2's. A split's seeds follow its index,
+#: so the splits before ``holdout`` are what they were.
+SPLITS = ("train", "val", "test", "holdout")
 #: file written into every scenario folder this generator makes (hidden: av2's loaders and
 #: this package's reader look only for ``scenario_*.parquet`` and ``log_map_archive_*.json``).
 OWN_MARK = ".ffinet-sim"

@@ -206,7 +206,7 @@ def main_stats(roots: List[str], max_scenes: Optional[int], out: Optional[str], 
         return 2
     print(format_stats(results))
     if out:
-        from ..data.dataset import atomic_write_text
+        from ..files import atomic_write_text
 
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(json.dumps(results, indent=2, default=float) + "\n", out)

@@ -1,0 +1,192 @@
+"""The non-learned baselines on hand-made maps, against a slow pure-Python walk."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from torch_geometric.data import Batch, HeteroData
+
+from ffinet_pyg.baselines import (LANE_PATHS_PROB, SPEED_FACTORS, ConstantVelocity, LaneFollowing, LanePaths,
+                                  farthest_endpoints)
+from ffinet_pyg.data.graph import L2L
+
+T_P = 30
+DIL = (1,)          # relation 0 = pre1, as lane_relation_names((1,)) orders them
+
+
+def scene(segments, successors, agents):
+    """A graph from lane segments (each a polyline ``[P, 2]`` in the scene frame), segment successor
+    pairs, and agents ``(x, y, heading, metres a step)``."""
+    data = HeteroData()
+    pos, heading, length, seg_id, first, last = [], [], [], [], [], []
+    n = 0
+    for s, pts in enumerate(segments):
+        pts = np.asarray(pts, float)
+        v = pts[1:] - pts[:-1]
+        first.append(n)
+        for k in range(len(v)):
+            pos.append(0.5 * (pts[k] + pts[k + 1]))
+            heading.append(math.atan2(v[k, 1], v[k, 0]))
+            length.append(float(np.hypot(*v[k])))
+            seg_id.append(s)
+            n += 1
+        last.append(n - 1)
+    edges = [(i, i + 1) for s in range(len(segments)) for i in range(first[s], last[s])]
+    edges += [(last[a], first[b]) for a, b in successors]
+    lane = data["lane"]
+    lane.num_nodes = n
+    lane.pos = torch.tensor(np.array(pos), dtype=torch.float32)
+    lane.heading = torch.tensor(heading, dtype=torch.float32)
+    lane.x = torch.stack([torch.tensor(length, dtype=torch.float32), torch.zeros(n)], -1)
+    lane.segment_id = torch.tensor(seg_id)
+    data[L2L].edge_index = torch.tensor(edges, dtype=torch.long).t().reshape(2, -1)
+    data[L2L].relation = torch.zeros(len(edges), dtype=torch.long)
+    agent = data["agent"]
+    agent.num_nodes = len(agents)
+    agent.pos = torch.tensor([[a[0], a[1]] for a in agents], dtype=torch.float32)
+    agent.heading = torch.tensor([a[2] for a in agents], dtype=torch.float32)
+    x = torch.zeros(len(agents), 49, 2)
+    x[:, :, 0] = torch.tensor([a[3] for a in agents], dtype=torch.float32)[:, None]
+    agent.x = x
+    agent.x_mask = torch.ones(len(agents), 49, dtype=torch.bool)
+    return data
+
+
+def to_scene(traj, data):
+    a = data["agent"]
+    c, s = torch.cos(a.heading)[:, None, None], torch.sin(a.heading)[:, None, None]
+    return torch.stack([c * traj[..., 0] - s * traj[..., 1], s * traj[..., 0] + c * traj[..., 1]], -1) \
+        + a.pos[:, None, None]
+
+
+def reference_follow(points, start_xy, step, steps):
+    """Slow reference: project onto the polyline's first piece, keep the signed lateral offset, walk
+    ``step`` metres a step along the polyline (straight on past its end)."""
+    pts = [np.asarray(p, float) for p in points]
+    a, b = pts[0], pts[1]
+    u = (b - a) / np.linalg.norm(b - a)
+    rel = np.asarray(start_xy, float) - a
+    along = min(max(float(rel @ u), 0.0), float(np.linalg.norm(b - a)))
+    lateral = u[0] * rel[1] - u[1] * rel[0]
+    out = []
+    for t in range(1, steps + 1):
+        s = along + step * t
+        for i in range(len(pts) - 1):
+            seg = pts[i + 1] - pts[i]
+            L = float(np.linalg.norm(seg))
+            if s <= L or i == len(pts) - 2:
+                d = seg / L
+                p = pts[i] + d * s
+                out.append(p + lateral * np.array([-d[1], d[0]]))
+                break
+            s -= L
+    return np.array(out)
+
+
+def test_straight_lane_keeps_the_lane_and_the_offset_where_constant_velocity_drifts():
+    lane = [[0, 0], [20, 0], [40, 0], [60, 0], [80, 0]]
+    data = scene([lane], [], [(5.0, 1.0, 0.3, 0.5)])             # 1 m left of the lane, 17 degrees off
+    traj = to_scene(LaneFollowing(T_P, DIL)(data).traj, data)[0, 0]
+    expected = np.stack([5.0 + 0.5 * np.arange(1, T_P + 1), np.ones(T_P)], -1)
+    np.testing.assert_allclose(traj.numpy(), expected, atol=1e-4)
+    cv = to_scene(ConstantVelocity(T_P)(data).traj, data)[0, 0]
+    assert float(cv[-1, 1]) > 4.0                                   # constant velocity leaves the lane
+
+
+def test_a_bend_is_followed_like_the_slow_reference():
+    seg0 = [[0, 0], [5, 0], [10, 0]]
+    seg1 = [[10, 0], [13.5, 1.5], [15, 5], [15, 10], [15, 30]]    # a left bend, then north
+    data = scene([seg0, seg1], [(0, 1)], [(2.0, -0.5, 0.0, 0.6)])
+    traj = to_scene(LaneFollowing(T_P, DIL)(data).traj, data)[0, 0].numpy()
+    ref = reference_follow(seg0 + seg1[1:], (2.0, -0.5), 0.6, T_P)
+    np.testing.assert_allclose(traj, ref, atol=1e-3)
+
+
+def test_branches_lane_following_takes_the_straight_one_lane_paths_both():
+    approach = [[0, 0], [10, 0], [20, 0]]
+    straight = [[20, 0], [30, 0], [60, 0]]
+    left = [[20, 0], [25, 2], [28, 8], [30, 30]]
+    right = [[20, 0], [24, -3], [26, -10], [27, -30]]
+    data = scene([approach, left, straight, right], [(0, 1), (0, 2), (0, 3)], [(15.0, 0.0, 0.0, 1.0)])
+    follow = to_scene(LaneFollowing(T_P, DIL)(data).traj, data)[0, 0].numpy()
+    np.testing.assert_allclose(follow[-1], [45.0, 0.0], atol=1e-4)   # 15 + 30 along, straight on
+    out = LanePaths(T_P, DIL)(data)
+    modes = to_scene(out.traj, data)[0].numpy()                      # [6, T, 2]
+    np.testing.assert_allclose(modes[0], follow, atol=1e-5)          # mode 1 is lane following
+    ends = modes[:, -1]
+    assert (ends[:3, 1] > 5).sum() == 1 and (ends[:3, 1] < -5).sum() == 1   # the two turns follow
+    torch.testing.assert_close(out.prob[0], torch.tensor(LANE_PATHS_PROB))
+    # the three distinct paths, then speed variants of them in order
+    lengths = np.linalg.norm(np.diff(np.concatenate([[[15.0, 0.0]], modes[3]]), axis=0), axis=1).sum()
+    assert lengths == pytest.approx(SPEED_FACTORS[0] * 1.0 * T_P, rel=1e-3)
+
+
+def test_one_path_gives_the_speed_variants():
+    lane = [[0, 0], [50, 0], [100, 0], [150, 0]]
+    data = scene([lane], [], [(10.0, 0.0, 0.0, 1.0)])
+    ends = to_scene(LanePaths(T_P, DIL)(data).traj, data)[0, :, -1].numpy()
+    factors = (1.0,) + SPEED_FACTORS
+    np.testing.assert_allclose(ends[:, 0], [10.0 + f * T_P for f in factors], atol=1e-3)
+    np.testing.assert_allclose(ends[:, 1], 0.0, atol=1e-4)
+
+
+def test_no_matching_lane_is_constant_velocity():
+    lane = [[0, 0], [20, 0], [40, 0]]
+    agents = [(5.0, 4.0, 0.0, 1.0),           # 4 m from the lane
+              (5.0, 0.5, 1.0, 1.0),           # 57 degrees off its heading
+              (5.0, 0.0, math.pi, 1.0)]       # on it, the other way
+    data = scene([lane], [], agents)
+    cv = ConstantVelocity(T_P)(data).traj
+    torch.testing.assert_close(LaneFollowing(T_P, DIL)(data).traj, cv, atol=1e-5, rtol=0)
+    paths = LanePaths(T_P, DIL)(data).traj
+    torch.testing.assert_close(paths[:, 0], cv[:, 0], atol=1e-5, rtol=0)
+    torch.testing.assert_close(paths[:, 2], cv[:, 0] * SPEED_FACTORS[1], atol=1e-5, rtol=0)
+
+
+def test_a_dead_end_goes_straight_on():
+    lane = [[0, 0], [5, 0], [10, 0]]
+    data = scene([lane], [], [(2.0, 0.0, 0.0, 1.0)])
+    traj = to_scene(LaneFollowing(T_P, DIL)(data).traj, data)[0, 0].numpy()
+    np.testing.assert_allclose(traj[-1], [32.0, 0.0], atol=1e-4)
+
+
+def test_scenes_of_a_batch_do_not_see_each_other():
+    """A batch gives each scene what it gets alone (lanes of another scene never match)."""
+    a = scene([[[0, 0], [30, 0], [60, 0]]], [], [(5.0, 0.0, 0.2, 1.0), (50.0, 30.0, 0.0, 1.0)])
+    b = scene([[[0, 2], [40, 30]], [[40, 30], [40, 90]]], [(0, 1)], [(5.0, 2.0, 0.6, 1.5)])
+    for model in (LaneFollowing(T_P, DIL), LanePaths(T_P, DIL)):
+        alone = torch.cat([model(a).traj, model(b).traj])
+        together = model(Batch.from_data_list([a, b])).traj
+        torch.testing.assert_close(together, alone, atol=1e-5, rtol=0)
+
+
+def test_farthest_endpoints_picks_spread_and_skips_duplicates():
+    end = torch.tensor([[[0.0, 0], [10, 0], [0.3, 0], [5, 5], [0, 0]]])
+    mask = torch.tensor([[True, True, True, True, False]])
+    chosen = farthest_endpoints(end, mask, 4)
+    assert chosen.tolist() == [[0, 1, 3, -1]]      # 0.3 m from the first is the same mode
+
+
+def test_evaluate_runs_every_baseline_on_the_real_scenes(real_roots, tmp_path, capsys):
+    """``evaluate --baseline`` on the shared real scenes (folders of scenario folders): each baseline
+    writes finite metrics; lane-paths' first mode is lane following, so their K = 1 metrics agree;
+    and lane following is no constant velocity in disguise."""
+    import json
+
+    from ffinet_pyg import evaluate
+
+    for root in real_roots:
+        got = {}
+        for name in ("constant-velocity", "lane-following", "lane-paths"):
+            out = tmp_path / f"{root.name}-{name}.json"
+            code = evaluate.main(["--data-root", str(root), "--baseline", name, "--out", str(out),
+                                  "--cache", str(tmp_path / "cache")])
+            assert code == 0, capsys.readouterr().err
+            got[name] = json.loads(out.read_text())
+            assert got[name]["method"] == name and got[name]["num_scenarios"] >= 1
+            assert np.isfinite(got[name]["minFDE_k6"]) and np.isfinite(got[name]["avgMinFDE"])
+        for k in ("minFDE_k1", "minADE_k1", "MR_k1"):
+            assert got["lane-paths"][k] == pytest.approx(got["lane-following"][k], abs=1e-4), k
+        assert got["lane-paths"]["minFDE_k6"] <= got["lane-following"]["minFDE_k6"] + 1e-6
+        assert got["lane-following"]["avgMinFDE"] != pytest.approx(got["constant-velocity"]["avgMinFDE"], abs=1e-3)
