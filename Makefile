@@ -21,18 +21,19 @@ $(STAMP): pyproject.toml Makefile
 	@# torch-scatter / torch-cluster are source-only on PyPI: build them against the installed
 	@# torch. Both turn ninja off in their setup.py, so setuptools compiles their C++ extensions one
 	@# file at a time unless build_ext runs in parallel: DIST_EXTRA_CONFIG hands it `parallel = nproc`,
-	@# and the two packages build side by side, so every core stays busy until both are done.
-	@# pip's wheel cache makes a rebuild instant.
+	@# one package after the other, so that nproc compilers run at every moment (both packages side by
+	@# side, each serial, left one core idle for the last 6 of 13 minutes on 2 cores; side by side and
+	@# each parallel, twice as many compilers as cores, took 1.5x the CPU time). pip's wheel cache
+	@# makes a rebuild instant.
 	@set -e; \
 	if ! $(PY) -c "import torch_scatter, torch_cluster" 2>/dev/null; then \
 	  jobs=$$(nproc); \
 	  printf '[build_ext]\nparallel = %s\n' $$jobs > $(VENV)/build-parallel.cfg; \
-	  echo "building torch-scatter and torch-cluster against $$($(PY) -c 'import torch; print(torch.__version__)'), $$jobs compile jobs each (about 15 min on 2 cores the first time)"; \
+	  echo "building torch-scatter, then torch-cluster, against $$($(PY) -c 'import torch; print(torch.__version__)'), $$jobs compile jobs at a time (about 12 min on 2 cores the first time)"; \
 	  export DIST_EXTRA_CONFIG="$(abspath $(VENV))/build-parallel.cfg"; \
-	  $(PY) -m pip install -q --no-build-isolation torch-scatter > $(VENV)/build-scatter.log 2>&1 & p1=$$!; \
-	  $(PY) -m pip install -q --no-build-isolation torch-cluster > $(VENV)/build-cluster.log 2>&1 & p2=$$!; \
-	  wait $$p1 || { cat $(VENV)/build-scatter.log; exit 1; }; \
-	  wait $$p2 || { cat $(VENV)/build-cluster.log; exit 1; }; \
+	  for pkg in torch-scatter torch-cluster; do \
+	    $(PY) -m pip install -q --no-build-isolation $$pkg > $(VENV)/build-$$pkg.log 2>&1 || { cat $(VENV)/build-$$pkg.log; exit 1; }; \
+	  done; \
 	fi
 	$(PY) -m pip install -q --no-build-isolation -e ".[test,sim]"
 	$(PY) -c "import torch, torch_geometric, torch_scatter, torch_cluster, av2, ffinet_pyg; print('ffinet-pyg ready: torch', torch.__version__, '| PyG', torch_geometric.__version__)"

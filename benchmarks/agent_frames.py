@@ -63,7 +63,7 @@ def main() -> None:
         r = report[w]
         rows.append([w, r["still_agents"], f"{100 * r['still_off_by_over_30deg']:.1f} %", f"{r['still_median_deg']:.1f}",
                      r["moving_agents"], f"{r['moving_median_deg']:.1f}", f"{r['moving_p90_deg']:.1f}"])
-    print_table(f"Agent frames on {len(scenes)} real scenes (heading_min_step {args.min_step} m a step)",
+    print_table(f"Agent frames on {len(scenes)} scenes of {', '.join(args.roots)} (heading_min_step {args.min_step} m a step)",
                 ["heading_window", "still agents", "still: frame > 30° off recorded", "still: median °",
                  "moving agents", "moving: median ° off next 1 s", "p90 °"], rows)
     if args.out:

@@ -22,11 +22,11 @@ is its own) trains on the first ``--scenes`` scenes of the split and reports:
 * peak RSS, and the cache's bytes per scene.
 
 ``--malloc keep`` (default) runs each child under the allocator setting the commands use
-(glibc keeps freed memory; README "Scene cache and training throughput"), ``--malloc system`` under malloc's defaults.
+(glibc keeps freed memory: ``ffinet_pyg/runtime/memory.py``), ``--malloc system`` under malloc's defaults.
 
 It only uses the package's public interfaces, so the same file measures another checkout:
-``PYTHONPATH=/path/to/old/checkout python benchmarks/train_throughput.py ...`` (how the README's
-before / after figures were taken, side by side on one quiet machine).
+``PYTHONPATH=/path/to/old/checkout python benchmarks/train_throughput.py ...`` (how before / after
+figures are taken, side by side on one quiet machine).
 """
 
 from __future__ import annotations

@@ -6,15 +6,18 @@ The speed they use is the one constant velocity uses: the length of the agent's 
 vector, :math:`v = \lVert\mathbf{z}^{T-1}_i\rVert` metres a step (zero when that step is unobserved).
 
 * :class:`ConstantVelocity` (``constant-velocity``, K = 1): the last step vector, repeated.
-* :class:`LaneFollowing` (``lane-following``, K = 1): the agent is matched to the nearest lane node
-  whose centre-line piece lies within :data:`MATCH_DISTANCE` (3 m) of its current position and whose
-  heading is within :data:`MATCH_ANGLE` (45 degrees) of its own; from there it follows the lane
-  node chain, at every branch the successor whose heading turns least from the node it leaves,
+* :class:`LaneFollowing` (``lane-following``, K = 1): the agent is matched to a lane node whose
+  centre-line piece lies within :data:`MATCH_DISTANCE` (3 m) of its current position and whose
+  heading is within :data:`MATCH_ANGLE` (45 degrees) of its own: of those, the one of least
+  ``distance + MATCH_TURN_COST * (|node heading - agent heading| + |next node's heading - node
+  heading|)`` (metres, radians; the next node is its best-aligned successor), so that where lanes
+  overlap, as where a turn lane leaves a straight one, the lane that keeps the agent's course wins
+  over one a few centimetres nearer that turns away. From there it follows the lane node chain, at every branch the successor whose heading turns least from the node it leaves,
   at speed :math:`v`, keeping its signed lateral offset from the centre line. Past the last known
   node (a dead end, the edge of the map crop) it goes straight on along the last node. An agent
   with no matching lane moves at constant velocity.
 * :class:`LanePaths` (``lane-paths``, K = 6): every distinct lane path from the agent's matched
-  lanes (the best-matching node of each of up to :data:`MAX_STARTS` matched lane segments) and all
+  lanes (the best-matching node of each of the :data:`MAX_STARTS` best-matching lane segments) and all
   their successor branches, walked at speed :math:`v` for :math:`T_p` steps as above. Mode 1 is
   the lane-following path; then, while paths are left, the path whose endpoint is farthest from
   the endpoints already chosen (farthest-point sampling; paths ending within
@@ -45,6 +48,8 @@ from .model import FFINetOutput
 MATCH_DISTANCE = 3.0
 #: ... and this heading difference (rad)
 MATCH_ANGLE = math.pi / 4
+#: metres of match cost per radian of turn (the agent's heading to the node's, the node's to the next)
+MATCH_TURN_COST = 2.0
 #: lane-paths: at most this many matched lane segments start paths, nearest first
 MAX_STARTS = 3
 #: lane-paths: at most this many paths are kept per agent while branching (aligned branches first)
@@ -140,7 +145,8 @@ class LaneGraph:
               ) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
         """Every (agent, lane node) pair that matches: ``(agent_idx, node, distance, along)``, where
         ``along`` is the agent's projection on the piece, clamped to ``[0, length]`` (m from its
-        start). Pairs are sorted by agent, then distance."""
+        start). Pairs are sorted by agent, then match cost (module docstring: the distance plus
+        :data:`MATCH_TURN_COST` per radian of turn), best first."""
         a_pos = agent.pos
         empty = torch.empty(0, dtype=torch.long, device=a_pos.device)
         if self.num_nodes == 0 or a_pos.size(0) == 0:
@@ -160,7 +166,11 @@ class LaneGraph:
         angle = _wrap(self.heading[li] - agent.heading[ai]).abs()
         ok = (dist <= max_distance) & (angle <= max_angle)
         ai, li, dist, along = ai[ok], li[ok], dist[ok], along[ok]
-        order = torch.argsort(ai.double() * 1e6 + dist.double())
+        nxt = self.aligned[li]
+        ahead = torch.where(nxt >= 0, _wrap(self.heading[nxt.clamp(min=0)] - self.heading[li]).abs(),
+                            torch.zeros_like(dist))
+        cost = dist + MATCH_TURN_COST * (angle[ok] + ahead)
+        order = torch.argsort(ai.double() * 1e6 + cost.double())
         return ai[order], li[order], dist[order], along[order]
 
     def walk(self, start: Tensor, need: Tensor, branch: bool, max_paths: int = MAX_PATHS,
@@ -269,7 +279,7 @@ class LaneFollowing(_LaneBaseline):
         ai, li, _, along = lanes.match(agent)
         if ai.numel():
             first = torch.ones_like(ai, dtype=torch.bool)
-            first[1:] = ai[1:] != ai[:-1]                                        # nearest match per agent
+            first[1:] = ai[1:] != ai[:-1]                                        # best match per agent
             ai, li, along = ai[first], li[first], along[first]
             along, lateral = self.geometry(lanes, agent, ai, li, along)
             v = step_speed(agent)[ai]
@@ -295,14 +305,14 @@ class LanePaths(_LaneBaseline):
         v = step_speed(agent)
         lanes = self.lane_graph(data)
         ai, li, _, along = lanes.match(agent)
-        # at most MAX_STARTS starts per agent: the nearest node of each matched segment
+        # at most MAX_STARTS starts per agent: the best-matching node of each matched segment
         if ai.numel():
             key = torch.stack([ai, data["lane"].segment_id[li]], 1)
             _, inv = torch.unique(key, dim=0, return_inverse=True)
             first = torch.full((int(inv.max()) + 1,), ai.numel(), dtype=torch.long, device=device)
             first.scatter_reduce_(0, inv, torch.arange(ai.numel(), device=device), "amin")
             keep = torch.zeros_like(ai, dtype=torch.bool)
-            keep[first] = True                                                    # nearest node per segment
+            keep[first] = True                                                    # best node per segment
             ai, li, along = ai[keep], li[keep], along[keep]
             rank = torch.arange(ai.numel(), device=device) - torch.searchsorted(ai, ai)
             keep = rank < MAX_STARTS

@@ -113,8 +113,7 @@ class FFINetConfig:
     #: channels of the trajectory and future encoders' 1D CNN pyramid levels (LaneGCN's
     #: ActorNet: 32, 64, 128, i.e. hidden/4, hidden/2, hidden at the paper's hidden 128). They do
     #: not follow ``hidden`` by themselves: a narrower model sets them (the main job's CPU preset,
-    #: hidden 32, uses 16, 32, 32; README "Scene cache and training throughput" gives its cost and
-    #: metrics).
+    #: hidden 32, uses 16, 32, 32).
     actor_channels: Tuple[int, ...] = (32, 64, 128)
 
     # --- what the model sees (issue 8). The paper feeds raw metres everywhere; each
@@ -311,9 +310,9 @@ MODE_RANKINGS = ("probability", "min_risk")
 #: checkpoint may be run with other values of these (``--mode-ranking``).
 DECODE_FIELDS = ("mode_ranking",)
 
-#: The paper's own reading of every field whose default departs from it (issue 8 measured
-#: each departure; README "Forecast quality" gives the figures). ``--paper-faithful`` on
-#: the command line starts from these.
+#: The paper's own reading of every field whose default departs from it (``docs/design.md``,
+#: "Departures from the paper", says why for each). ``--paper-faithful`` on the command line
+#: starts from these.
 PAPER_FAITHFUL: Dict[str, Any] = dict(
     position_scale=1.0, rel_pos_scale=1.0, endpoint_scale=1.0, interaction_residual=False,
     predictor_input_norm=False,

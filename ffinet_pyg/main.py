@@ -40,8 +40,8 @@ from .sim.scenarios import GENERATOR_VERSION
 #: schedule, shortened; ``train --time-limit``). On 2 cores an epoch of the default data takes
 #: 2.5-3.3 minutes with its validation as the machine's speed varies, so four or five fit the
 #: 14-minute budget. A variant with 3-point lane segments and 2 L2L layers trains 1.5-1.8x faster
-#: and fits 5-7 epochs, but was not better over three runs (pedestrians worse): README, "Main job,
-#: a 3-point / 2-layer variant".
+#: and fits 5-7 epochs, but was not better over three runs (pedestrians worse; measured 2026-12-15,
+#: the figures are in git history).
 CPU_PRESET = dict(hidden=32, lane_points=5, actor_channels=(16, 32, 32), batch_size=16, epochs=6, lr_decay_epoch=5)
 #: versioned with the generator (``sim.scenarios.GENERATOR_VERSION``): data of an older generator
 #: under another name is left as it is, never mixed in or overwritten
@@ -60,7 +60,7 @@ def main_job_loader_workers() -> int:
     rebuilding a scene's graph then overlaps the model's step instead of adding to it (issue 9:
     data 8-13 % of a step instead of 19-26 %); the batches are the same. On 2 cores the worker also
     competes with torch's threads. Measured in this job: 3.5 % faster than none on one day, as fast
-    on another; with the 3-point / 2-layer variant (README), over the first epoch, 29.5 and 27.2
+    on another; with the 3-point / 2-layer variant, over the first epoch, 29.5 and 27.2
     scenes/s (two seeds) against 24.9 without a worker, run later in the same session.
     ``benchmarks/train_throughput.py``'s short epochs of 8 batches favour none (38.4 against 29.5)."""
     return 1 if (os.cpu_count() or 1) >= 2 else 0
@@ -96,6 +96,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1)
     parser.add_argument("--figures", type=nonnegative_int, default=4)
+    parser.add_argument("--report-only", action="store_true",
+                        help="train nothing: evaluate the run already in --out (its best.pt) again, with this "
+                             "code's metrics and baselines, and rewrite its reports")
     args = parser.parse_args(argv)
 
     import torch
@@ -135,14 +138,20 @@ def main(argv: Optional[List[str]] = None) -> int:
     cfg_file = out / "preset.json"
     cfg.save(cfg_file)
     run = out / "run"
+    if args.report_only and not (run / "best.pt").is_file():
+        print(f"error: --report-only: no trained run in {run} (no best.pt); run the main job first", file=sys.stderr)
+        return 2
     train_args = ["--data-root", str(root), "--out", str(run), "--config", str(cfg_file),
                   "--time-limit", str(args.minutes * 60), "--preprocess-workers", str(args.workers),
                   "--workers", str(main_job_loader_workers())]
     if (run / "last.pt").exists():
         train_args.append("--resume")
-    print(f"training FFINet ({preset} preset: hidden {cfg.hidden}, {cfg.epochs} epochs at most, "
-          f"{args.minutes:g} min budget) -> {run}")
-    code = train.main(train_args)
+    if args.report_only:
+        print(f"--report-only: evaluating the trained run {run} again")
+    else:
+        print(f"training FFINet ({preset} preset: hidden {cfg.hidden}, {cfg.epochs} epochs at most, "
+              f"{args.minutes:g} min budget) -> {run}")
+    code = 0 if args.report_only else train.main(train_args)
     if code != 0:
         return code
     report_split = REPORT_SPLIT if (root / REPORT_SPLIT).is_dir() else SELECTION_SPLIT

@@ -77,7 +77,8 @@ class FFINetOutput:
 
 
 class FFINet(nn.Module):
-    """FFINet as configured by :class:`FFINetConfig` (the default is the paper's model)."""
+    """FFINet as configured by :class:`FFINetConfig`: the paper's architecture, with the departures of
+    :data:`~ffinet_pyg.config.PAPER_FAITHFUL` on by default (``FFINetConfig.paper_faithful()`` turns them off)."""
 
     def __init__(self, config: Optional[FFINetConfig] = None) -> None:
         super().__init__()

@@ -190,3 +190,14 @@ def test_evaluate_runs_every_baseline_on_the_real_scenes(real_roots, tmp_path, c
             assert got["lane-paths"][k] == pytest.approx(got["lane-following"][k], abs=1e-4), k
         assert got["lane-paths"]["minFDE_k6"] <= got["lane-following"]["minFDE_k6"] + 1e-6
         assert got["lane-following"]["avgMinFDE"] != pytest.approx(got["constant-velocity"]["avgMinFDE"], abs=1e-3)
+
+
+def test_where_a_turn_lane_leaves_the_straight_one_the_straight_one_is_followed():
+    """Two lanes start at one point, the turn lane a few centimetres nearer the agent: lane following
+    keeps the agent's course (the match cost counts the turn just ahead)."""
+    approach = [[-20, 0], [0, 0]]
+    turn = [[0, 0.03], [6, 0.3], [10, 4], [12, 20]]        # starts 3 cm nearer the agent below
+    straight = [[0, 0], [6, -0.05], [40, -0.05]]
+    data = scene([approach, turn, straight], [(0, 1), (0, 2)], [(1.0, 0.05, 0.0, 1.0)])
+    traj = to_scene(LaneFollowing(T_P, DIL)(data).traj, data)[0, 0].numpy()
+    assert abs(traj[-1, 1]) < 0.5 and traj[-1, 0] == pytest.approx(31.0, abs=0.2)

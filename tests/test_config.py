@@ -51,3 +51,18 @@ def test_a_checkpoint_config_from_before_a_field_existed_keeps_its_model():
     assert cfg.actor_channels == (32, 64, 128)                             # ActorNet's, whatever the hidden size
     assert FFINet(cfg).num_parameters() == FFINet(FFINetConfig.paper_faithful(hidden=16)).num_parameters()
     assert FFINetConfig.from_dict(old).interaction_residual is True       # a config file: today's defaults
+
+
+def test_declared_torch_floor_has_what_the_code_calls():
+    """pyproject's torch floor is no older than the APIs the package calls (torch.get_autocast_dtype
+    and fused CPU Adam came with torch 2.4)."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "pyproject.toml").read_text()
+    floor = re.search(r'"torch>=(\d+)\.(\d+)', text)
+    assert floor is not None, "pyproject.toml declares no torch floor"
+    assert (int(floor.group(1)), int(floor.group(2))) >= (2, 4)
+    import torch
+
+    assert hasattr(torch, "get_autocast_dtype")

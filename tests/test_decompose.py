@@ -105,3 +105,22 @@ def test_rotation_translation_invariance(sample, angle, shift):
             torch.testing.assert_close(torch.cos(e1.rel_heading - e2.rel_heading),
                                        torch.ones_like(e1.rel_heading), atol=1e-6, rtol=0)
     np.testing.assert_allclose(g2.origin[0].numpy(), rotate(g1.origin[0].numpy(), angle) + shift, atol=1e-6)
+
+
+def test_heading_window_keeps_a_jittering_parked_object_on_its_recorded_heading():
+    """Tracker jitter (correlated, a few centimetres a step) on an object that stands still: one step
+    back, a jitter step above 5 cm turns its frame; over the default 5-step window the chord stays
+    short and the recorded heading holds. A mover's frame follows its motion with either."""
+    from ffinet_pyg.config import FFINetConfig
+
+    t = 49
+    pos = np.zeros((2, 50, 2))
+    pos[0, t - 1], pos[0, t] = [0.0, 0.0], [0.0, 0.06]          # parked: one 6 cm jitter step sideways
+    pos[1, :, 0] = np.arange(50) * 0.8                           # moving along +x at 8 m/s
+    valid = np.ones((2, 50), bool)
+    recorded = np.full((2, 50), 0.3)
+    one = agent_headings(pos, valid, recorded, t, 0.05, window=1)
+    five = agent_headings(pos, valid, recorded, t, 0.05, window=FFINetConfig().heading_window)
+    assert one[0] == pytest.approx(np.pi / 2) and five[0] == pytest.approx(0.3)     # jitter vs recorded
+    assert one[1] == pytest.approx(0.0) and five[1] == pytest.approx(0.0)
+    assert FFINetConfig().heading_window == 5 and FFINetConfig.paper_faithful().heading_window == 1

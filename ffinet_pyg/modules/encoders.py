@@ -16,7 +16,8 @@ whole sequence, so batching never mixes agents).
 The 1D CNN holds a sequence as a one-row image in channels-last memory, ``[N, C, 1, L]`` with the
 channels innermost, and convolves with ``conv2d`` and a ``1 x k`` kernel: the same function and the
 same ``nn.Conv1d`` parameters, but with oneDNN's 1D convolution in the ``[N, C, L]`` layout the
-encoder ran 1.2-1.4x slower on CPU, forward and backward (README "Scene cache and training throughput").
+encoder ran 1.2-1.4x slower on CPU, forward and backward (measured 2026-12-15 with
+``benchmarks/train_throughput.py``; the figures are in git history).
 """
 
 from __future__ import annotations

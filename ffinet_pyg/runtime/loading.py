@@ -71,10 +71,10 @@ def make_loader(ds, batch_size: int, shuffle: bool, seed: int, dist_info: Distri
 def loader_workers(requested: Optional[int], device: torch.device, processes: int = 1) -> int:
     """DataLoader worker processes for ``--workers`` (None: ``auto``).
 
-    ``auto`` on CUDA: one per core this process may use (:func:`~.threads.usable_cores`), up to 8, leaving one core per process for the main loop
-    (``processes``: a torchrun job's processes on this machine). A scene takes milliseconds of CPU
-    to read and rebuild its graph (6.5 ms at the CPU preset, README "Scene cache and training
-    throughput"), so one process alone would spend a batch of 32 paper-config scenes' loading time
+    ``auto`` on CUDA: one per core this process may use (:func:`~.threads.usable_cores`), up to 8,
+    leaving one core per process for the main loop (``processes``: a torchrun job's processes on
+    this machine). A scene takes milliseconds of CPU to read and rebuild its graph (6.5-18 ms at the
+    CPU preset, by CPU; ``benchmarks/train_throughput.py``), so one process alone would spend a batch of 32 paper-config scenes' loading time
     on the CPU while the GPU waits. ``auto`` on CPU: none, as the commands always had; the cores run
     torch's threads (the main job asks for one worker, measured faster there)."""
     if requested is not None:

@@ -20,8 +20,8 @@ def keep_freed_memory() -> bool:
     but never past 32 MiB) is a fresh ``mmap`` and goes back to the system when freed, so each
     large CPU tensor of a step (a LaneGCN layer's ``[N R, C]`` sums are ~40 MB at batch 16) is
     page-faulted in again, one 4 KiB page at a time: zeroing 40 MB took 10.6 ms here instead of
-    0.9 ms, and CPU-preset training ran at 10.9 scenes/s instead of 15.1 (README, "Scene cache and
-    training throughput"). Once called, freed blocks stay in the process and the resident size
+    0.9 ms, and CPU-preset training ran at 10.9 scenes/s instead of 15.1 (``benchmarks/
+    train_throughput.py --malloc system`` against the default, 2026-12-15). Once called, freed blocks stay in the process and the resident size
     stays near its peak (+27 % peak RSS measured at the CPU preset). Calling it again does nothing;
     ``FFINET_MALLOC=system`` leaves malloc alone. Returns whether the setting took effect: only
     with glibc (no ``libc.so.6`` or no ``mallopt``, as on musl or macOS: False, malloc untouched)."""

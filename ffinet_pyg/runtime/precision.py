@@ -57,7 +57,7 @@ class Precision:
         in place, and its forward runs without autocast: the model's inputs are cast where they
         enter (geometry stays float32 until it is relative) and trajectories are summed in float32.
         Autocast instead recasts every weight in every forward and runs norms in float32, which made
-        a batch-1 forward on CPU slower than float32 (README "Scene cache and training throughput").
+        a batch-1 forward on CPU slower than float32 (measured 2026-12-15 on a CPU with AMX).
         fp16 keeps autocast (its norms need float32); no amp returns the model as it is."""
         if self.amp == "bf16":
             return model.to(torch.bfloat16)
