@@ -140,7 +140,7 @@ def end_with_parent(parent_pid: int, interval: float = 0.5) -> None:
 
             ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGKILL))   # PR_SET_PDEATHSIG = 1
         except (OSError, AttributeError):
-            pass
+            pass                  # no prctl here: the watch thread below still ends the worker
 
     direct_parent = os.getppid()
 

@@ -50,7 +50,7 @@ def cgroup_cpu_limit(root: Path = Path("/sys/fs/cgroup")) -> Optional[float]:
         if text:
             return None
     except (OSError, ValueError, IndexError):
-        pass
+        pass                          # no readable cgroup v2 limit: try v1
     try:
         quota = int((root / "cpu" / "cpu.cfs_quota_us").read_text())
         period = int((root / "cpu" / "cpu.cfs_period_us").read_text())
