@@ -59,8 +59,10 @@ MAX_PATHS = 24
 DUPLICATE_DISTANCE = 1.0
 #: lane-paths: speed factors of the modes that distinct paths leave free, in order
 SPEED_FACTORS = (0.8, 1.2, 0.6, 1.4, 0.4)
-#: lane-paths: the fixed probability of each of the six modes
+#: lane-paths: the fixed probability of each of the six modes (fewer modes: the first ones, renormalised)
 LANE_PATHS_PROB = (0.4, 0.12, 0.12, 0.12, 0.12, 0.12)
+#: lane-paths gives at most this many modes: one path and every speed factor
+MAX_LANE_PATH_MODES = 1 + len(SPEED_FACTORS)
 #: the longest walk, in lane nodes (a safety bound; walks stop once long enough)
 MAX_WALK = 4000
 
@@ -81,9 +83,15 @@ def _to_agent_frame(scene: Tensor, agent) -> Tensor:
     return torch.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], -1)
 
 
-def constant_velocity_scene(agent, num_steps: int, factor: float = 1.0) -> Tensor:
-    """Constant-velocity future ``[N, T_p, 2]`` in the scene frame."""
-    v = agent.x[:, -1] * agent.x_mask[:, -1:].to(agent.x.dtype) * factor              # agent frame
+def last_step(agent) -> Tensor:
+    """Each agent's last observed step vector ``[N, 2]`` (agent frame; zero where unobserved)."""
+    return agent.x[:, -1] * agent.x_mask[:, -1:].to(agent.x.dtype)
+
+
+def constant_velocity_scene(agent, num_steps: int, factor: float = 1.0, velocity: Optional[Tensor] = None) -> Tensor:
+    """Constant-velocity future ``[N, T_p, 2]`` in the scene frame, at ``velocity [N, 2]`` metres a
+    step (agent frame; default: the last observed step vector)."""
+    v = (last_step(agent) if velocity is None else velocity.to(agent.x.dtype)) * factor
     t = torch.arange(1, num_steps + 1, device=v.device, dtype=v.dtype)
     local = t[None, :, None] * v[:, None, :]
     c, s = torch.cos(agent.heading)[:, None], torch.sin(agent.heading)[:, None]
@@ -294,15 +302,27 @@ class LanePaths(_LaneBaseline):
 
     def __init__(self, num_future_steps: int, lane_dilations=(1, 2, 4, 8, 16, 32), num_modes: int = 6) -> None:
         super().__init__(num_future_steps, lane_dilations)
-        if num_modes != len(LANE_PATHS_PROB):
-            raise ValueError(f"lane-paths gives {len(LANE_PATHS_PROB)} modes, not {num_modes}")
+        if not 1 <= num_modes <= MAX_LANE_PATH_MODES:
+            raise ValueError(f"lane-paths gives 1 to {MAX_LANE_PATH_MODES} modes, not {num_modes}")
         self.num_modes = num_modes
 
     def forward(self, data) -> FFINetOutput:
+        traj = self.modes(data)
+        prob = torch.tensor(LANE_PATHS_PROB[:self.num_modes], device=traj.device, dtype=traj.dtype)
+        if self.num_modes < len(LANE_PATHS_PROB):
+            prob = prob / prob.sum()
+        logits = prob.log()[None].expand(traj.size(0), -1).contiguous()
+        return FFINetOutput(traj, logits, None)
+
+    def modes(self, data, velocity: Optional[Tensor] = None) -> Tensor:
+        """The K modes ``[N, K, T_p, 2]`` in each agent's frame, walked at ``velocity [N, 2]``
+        (metres a step, agent frame: its length is the speed, and an agent without a lane keeps
+        its direction; default: the last observed step vector, as the baseline's docstring says)."""
         agent = data["agent"]
         T, K, N = self.num_future_steps, self.num_modes, agent.num_nodes
         device = agent.pos.device
-        v = step_speed(agent)
+        velocity = last_step(agent) if velocity is None else velocity.to(agent.x.dtype)
+        v = velocity.norm(dim=-1)
         lanes = self.lane_graph(data)
         ai, li, _, along = lanes.match(agent)
         # at most MAX_STARTS starts per agent: the best-matching node of each matched segment
@@ -326,7 +346,7 @@ class LanePaths(_LaneBaseline):
         has_lane = torch.zeros(N, dtype=torch.bool, device=device)
         has_lane[owner] = True
         none = (~has_lane).nonzero().view(-1)
-        cv = constant_velocity_scene(agent, T)
+        cv = constant_velocity_scene(agent, T, velocity=velocity)
         cand = torch.cat([traj_paths, cv[none]], 0)
         cand_owner = torch.cat([owner, none])
         cand_path = torch.cat([torch.arange(paths.size(0), device=device),
@@ -339,9 +359,7 @@ class LanePaths(_LaneBaseline):
         dense_path, _ = to_dense_batch(cand_path, cand_owner, fill_value=-1, batch_size=N)
         chosen = farthest_endpoints(dense[:, :, -1], mask, K)                       # [N, K] (-1: none)
         traj = self._fill(agent, lanes, dense, dense_path, chosen, paths, along, lateral, src, cv, v)
-        prob = torch.tensor(LANE_PATHS_PROB, device=device, dtype=traj.dtype)
-        logits = prob.log()[None].expand(N, K).contiguous()
-        return FFINetOutput(_to_agent_frame(traj, agent), logits, None)
+        return _to_agent_frame(traj, agent)
 
     def _fill(self, agent, lanes, dense, dense_path, chosen, paths, along, lateral, src, cv, v) -> Tensor:
         """The K modes: the chosen paths, then the chosen paths at the speed factors."""

@@ -147,11 +147,14 @@ class FFINetConfig:
     #: by construction; 0: one step vector a future step (paper), which a head is free to zig-zag.
     trajectory_points: int = 10
     #: what every trajectory (the K modes and the initial prediction) is predicted *around*:
-    #: "none" (paper: the heads give the whole displacement) or "constant_velocity" (the heads give
-    #: a residual on the agent's mean step vector of the last ``anchor_window`` observed steps,
-    #: rolled out over the horizon; ``modules/predictor.py``). With the anchor an agent the model
-    #: knows little about (a short track, a type it rarely saw) starts from its own kinematics.
-    trajectory_anchor: str = "none"
+    #: "lane_paths" (mode k is a residual on the k-th path of the lane-paths heuristic, walked at
+    #: the agent's mean speed of its last ``anchor_window`` observed steps, the initial prediction
+    #: one on its first; at most 6 modes; needs lane dilation 1; ``modules/predictor.py``),
+    #: "constant_velocity" (a residual on the agent's mean step vector of those steps, rolled out
+    #: over the horizon) or "none" (paper: the heads give the whole displacement). With an anchor
+    #: an agent the model knows little about (a short track, a type it rarely saw) starts from
+    #: its own kinematics, and with the lane paths from the routes its map allows.
+    trajectory_anchor: str = "lane_paths"
     #: observed step vectors (0.1 s each) averaged into the anchor's velocity
     anchor_window: int = 10
 
@@ -224,6 +227,12 @@ class FFINetConfig:
              f"trajectory_points must be 0 (step vectors) or at least 3, got {self.trajectory_points}")
         need(self.trajectory_anchor in TRAJECTORY_ANCHORS,
              f"trajectory_anchor must be one of {TRAJECTORY_ANCHORS}, got {self.trajectory_anchor!r}")
+        if self.trajectory_anchor == "lane_paths":
+            need(self.num_modes <= 6, f"trajectory_anchor 'lane_paths' gives at most 6 modes, got num_modes "
+                 f"{self.num_modes} (for more modes set trajectory_anchor to 'none' or 'constant_velocity')")
+            need(1 in self.lane_dilations,
+                 f"trajectory_anchor 'lane_paths' walks successor edges: lane_dilations must include 1, "
+                 f"got {list(self.lane_dilations)} (or set trajectory_anchor to 'none' or 'constant_velocity')")
         for name in ("hidden", "num_modes", "epochs", "batch_size", "heading_window", "anchor_window"):
             need(getattr(self, name) >= 1, f"{name} must be at least 1, got {getattr(self, name)}")
         for name in ("lane_encoder_layers", "l2l_layers", "lr_decay_epoch"):
@@ -337,7 +346,7 @@ CACHE_FORMAT = 2
 
 CLS_LOSSES = ("max_margin", "cross_entropy", "soft_cross_entropy")
 MODE_RANKINGS = ("probability", "min_risk")
-TRAJECTORY_ANCHORS = ("none", "constant_velocity")
+TRAJECTORY_ANCHORS = ("none", "constant_velocity", "lane_paths")
 #: Fields that change only how a trained model's output is decoded, not its weights: a
 #: checkpoint may be run with other values of these (``--mode-ranking``).
 DECODE_FIELDS = ("mode_ranking",)

@@ -9,8 +9,9 @@ Data path::
 
 Beyond the paper (each one flag away, see :data:`~ffinet_pyg.config.PAPER_FAITHFUL`): inputs in
 metres are divided by fixed lengths (``position_scale``, ``rel_pos_scale``, ``endpoint_scale``),
-relative interaction blocks are residual, L2L edges carry their relative terms, and an object-type
-embedding joins :math:`\mathbf{e}^v_i`.
+relative interaction blocks are residual, L2L edges carry their relative terms, an object-type
+embedding joins :math:`\mathbf{e}^v_i`, trajectories are cubic B-splines, and mode :math:`k` is a
+residual on the agent's :math:`k`-th lane path (``trajectory_anchor``, ``modules/predictor.py``).
 
 Outputs are in each agent's own frame; :meth:`FFINetOutput.to_scene` and
 :meth:`FFINetOutput.to_city` map them back with what the graph kept.
@@ -32,7 +33,7 @@ from .modules.current_fusion import CurrentFusion
 from .modules.encoders import LaneVectorEncoder, TrajectoryEncoder
 from .modules.future_feedback import FutureFeedback
 from .modules.interaction import GlobalFusion, ObservationInteraction
-from .modules.predictor import MultiModalPredictor, constant_velocity_anchor, rank_min_risk
+from .modules.predictor import MultiModalPredictor, constant_velocity_anchor, lane_path_anchor, rank_min_risk
 from .nn.lane_gcn import LaneAdjacency, LaneGCNConv, lane_edge_attr
 from .nn.mlp import MLP1
 
@@ -132,13 +133,21 @@ class FFINet(nn.Module):
             p_agent, p_lane = self.current_fusion(z_agent, z_lane, data)               # e^p
             e_agent, e_lane = e_agent + p_agent, e_lane + p_lane                       # Eq. 9
         o_agent, o_lane = self.observation(e_agent, e_lane, data, **lane_graph)       # Eq. 10
-        anchor = None
+        anchor = init_anchor = None                                                   # modes', initial's
         if cfg.trajectory_anchor == "constant_velocity":
-            anchor = constant_velocity_anchor(agent.x, agent.x_mask, cfg.num_future_steps, cfg.anchor_window)
+            anchor = init_anchor = constant_velocity_anchor(agent.x, agent.x_mask, cfg.num_future_steps,
+                                                            cfg.anchor_window)
+        elif cfg.trajectory_anchor == "lane_paths":
+            anchor = lane_path_anchor(data, cfg.num_future_steps, cfg.num_modes, cfg.lane_dilations,
+                                      cfg.anchor_window)                               # a^k_i
+            if self.predictor.basis is not None:
+                # the B-spline nearest each lane path: every trajectory stays in the basis' span
+                anchor = self.predictor.basis.project(anchor)
+            init_anchor = anchor[:, 0]
         init = None
         f_agent = o_agent
         if cfg.use_future_feedback:
-            f_agent, init = self.future_feedback(e_v, o_agent, data, anchor)           # f_i
+            f_agent, init = self.future_feedback(e_v, o_agent, data, init_anchor)      # f_i
         g_agent = f_agent
         if cfg.use_global_fusion:
             g_agent, _ = self.global_fusion(f_agent, o_lane, data, **lane_graph)      # g_i

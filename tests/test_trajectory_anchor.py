@@ -1,6 +1,9 @@
-"""The constant-velocity trajectory anchor: against a per-agent loop, equal to the constant-velocity
-baseline for a one-step window, and a model with zero residual heads forecasts exactly the anchor."""
+"""The trajectory anchors. Constant velocity: against a per-agent loop, equal to the constant-velocity
+baseline for a one-step window. Lane paths: the lane-paths baseline itself for a one-step window, a
+hand-made lane walked at the window's mean speed, constant velocity without lanes. With either, a
+model with zero residual heads forecasts exactly the anchor."""
 
+import numpy as np
 import pytest
 import torch
 
@@ -66,7 +69,104 @@ def test_model_with_zero_residual_heads_forecasts_the_anchor(sample_dir, points)
     assert torch.allclose(out.init_traj, anchor, atol=1e-4)
     # the anchor adds no parameters, and without it the same heads forecast standing still
     plain = FFINet(FFINetConfig(hidden=16, actor_channels=(8, 16, 16), lane_encoder_layers=1, l2l_layers=1,
-                                trajectory_points=points))
+                                trajectory_points=points, trajectory_anchor="none"))
     assert plain.num_parameters() == model.num_parameters()
     with pytest.raises(Exception, match="trajectory_anchor"):
         FFINetConfig(trajectory_anchor="lane")
+
+
+# ------------------------------------------------------------------ the lane-path anchor
+def test_lane_path_anchor_is_the_lane_paths_baseline(sample_dir):
+    """With a one-step window the anchor is the lane-paths baseline itself, mode for mode, on a
+    real scene; with a longer one the same walk at the window's mean speed."""
+    from ffinet_pyg.baselines import LanePaths
+    from ffinet_pyg.config import FFINetConfig
+    from ffinet_pyg.data.dataset import process_scene
+    from ffinet_pyg.modules.predictor import lane_path_anchor
+
+    cfg = FFINetConfig()
+    data = process_scene(sample_dir, cfg)
+    T = cfg.num_future_steps
+    baseline = LanePaths(T, cfg.lane_dilations)(data).traj
+    anchor = lane_path_anchor(data, T, 6, cfg.lane_dilations, 1)
+    assert anchor.shape == baseline.shape and not anchor.requires_grad
+    torch.testing.assert_close(anchor, baseline, atol=1e-5, rtol=0)
+    assert anchor.abs().max() > 1.0
+    # fewer modes: the first ones of the same candidates
+    torch.testing.assert_close(lane_path_anchor(data, T, 3, cfg.lane_dilations, 1), baseline[:, :3], atol=1e-5, rtol=0)
+
+
+def test_lane_path_anchor_walks_at_the_window_mean_speed():
+    """On a straight lane an agent that sped up from 0.5 to 1.0 m a step in its last 4 steps is
+    walked at their mean (0.875 m a step) along the lane, at its lateral offset."""
+    from test_baselines import DIL, scene, to_scene
+    from ffinet_pyg.modules.predictor import lane_path_anchor
+
+    data = scene([[[0, 0], [50, 0], [100, 0], [150, 0]]], [], [(10.0, 0.5, 0.0, 0.5)])
+    data["agent"].x[0, -4:, 0] = torch.tensor([0.75, 0.75, 1.0, 1.0])
+    anchor = to_scene(lane_path_anchor(data, 30, 6, DIL, 4), data)[0]          # [6, 30, 2]
+    v = 0.875
+    np.testing.assert_allclose(anchor[0, :, 0].numpy(), 10.0 + v * np.arange(1, 31), atol=1e-4)
+    np.testing.assert_allclose(anchor[:, :, 1].numpy(), 0.5, atol=1e-4)
+    from ffinet_pyg.baselines import SPEED_FACTORS
+    np.testing.assert_allclose(anchor[1:, -1, 0].numpy(), [10.0 + f * v * 30 for f in SPEED_FACTORS], atol=1e-3)
+
+
+@pytest.mark.parametrize("points", [10, 0])
+def test_model_with_zero_residual_heads_forecasts_the_lane_paths(sample_dir, points):
+    from ffinet_pyg.config import FFINetConfig
+    from ffinet_pyg.data.dataset import process_scene
+    from ffinet_pyg.model import FFINet
+    from ffinet_pyg.modules.predictor import lane_path_anchor
+
+    cfg = FFINetConfig(hidden=16, actor_channels=(8, 16, 16), lane_encoder_layers=1, l2l_layers=1,
+                       trajectory_points=points, trajectory_anchor="lane_paths", anchor_window=5)
+    data = process_scene(sample_dir, cfg)
+    torch.manual_seed(0)
+    model = FFINet(cfg)
+    with torch.no_grad():
+        for branch in model.predictor.branches:
+            branch.out.weight.zero_()
+            branch.out.bias.zero_()
+        model.future_feedback.initial[-1].weight.zero_()
+        model.future_feedback.initial[-1].bias.zero_()
+    out = model(data)
+    anchor = lane_path_anchor(data, cfg.num_future_steps, cfg.num_modes, cfg.lane_dilations, 5)
+    if points:
+        # with B-spline trajectories, each lane path's nearest spline: centimetres off on average,
+        # under a metre where a path turns sharply
+        from ffinet_pyg.nn.trajectory_basis import TrajectoryBasis
+
+        fitted = TrajectoryBasis(cfg.num_future_steps, points).project(anchor)
+        gap = (fitted - anchor).norm(dim=-1)
+        assert 0 < float(gap.mean()) < 0.05 and float(gap.max()) < 1.0
+        anchor = fitted
+    torch.testing.assert_close(out.traj, anchor, atol=1e-4, rtol=0)
+    torch.testing.assert_close(out.init_traj, anchor[:, 0], atol=1e-4, rtol=0)
+    # modes that differ give scores that differ: the score head sees each mode's endpoint
+    assert out.logits.std(1).max() > 0
+    out.traj.sum().backward()                                   # the anchor itself carries no gradient
+
+
+def test_lane_path_anchor_on_a_scene_without_lanes_is_constant_velocity():
+    from test_baselines import DIL, scene
+    from ffinet_pyg.baselines import SPEED_FACTORS
+    from ffinet_pyg.modules.predictor import lane_path_anchor
+
+    data = scene([], [], [(0.0, 0.0, 0.3, 1.0), (5.0, 5.0, -1.0, 0.0)])
+    data["lane"].pos = torch.zeros(0, 2)                          # the helper's empty list has no columns
+    anchor = lane_path_anchor(data, 20, 6, DIL, 10)
+    cv = constant_velocity_anchor(data["agent"].x, data["agent"].x_mask, 20, 10)
+    torch.testing.assert_close(anchor[:, 0], cv, atol=1e-5, rtol=0)
+    for k, f in enumerate(SPEED_FACTORS, start=1):
+        torch.testing.assert_close(anchor[:, k], cv * f, atol=1e-5, rtol=0)
+
+
+def test_lane_path_anchor_config_is_checked():
+    from ffinet_pyg.config import FFINetConfig
+
+    with pytest.raises(Exception, match="at most 6 modes"):
+        FFINetConfig(trajectory_anchor="lane_paths", num_modes=8)
+    with pytest.raises(Exception, match="lane_dilations must include 1"):
+        FFINetConfig(trajectory_anchor="lane_paths", lane_dilations=(2, 4))
+    FFINetConfig(trajectory_anchor="lane_paths", num_modes=3)

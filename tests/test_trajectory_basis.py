@@ -89,3 +89,22 @@ def test_model_with_control_points_and_paper_step_vectors(sample_dir):
     # a horizon shorter than the control points: one a step at most
     assert FFINetConfig(num_future_steps=8).control_points == 8
     assert FFINetConfig(num_future_steps=2).control_points == 0
+
+
+def test_projection_is_least_squares_onto_the_span():
+    """``project`` gives the span's nearest curve: identity on spline curves, and against
+    numpy's least squares on a polyline with a corner (which it smooths)."""
+    from ffinet_pyg.metrics import roughness
+
+    basis = TrajectoryBasis(60, 10)
+    torch.manual_seed(0)
+    curve = basis(torch.randn(4, 10, 2))
+    torch.testing.assert_close(basis.project(curve), curve, atol=1e-4, rtol=0)
+    t = torch.arange(1, 61, dtype=torch.float32)
+    corner = torch.stack([torch.minimum(t, torch.tensor(30.0)), (t - 30).clamp(min=0)], -1)   # east, then north
+    B = basis.basis.double().numpy()
+    coef, *_ = np.linalg.lstsq(B, corner.double().numpy(), rcond=None)
+    fit = basis.project(corner)
+    np.testing.assert_allclose(fit.numpy(), B @ coef, atol=1e-4)
+    assert 0 < float((fit - corner).norm(dim=-1).max()) < 1.0             # near, but rounded at the corner
+    assert roughness(fit[None, None], 0.1).item() < roughness(corner[None, None], 0.1).item()

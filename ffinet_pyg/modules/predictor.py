@@ -38,6 +38,24 @@ their kinematics; an agent whose features say little keeps its own speed and cou
 average behaviour of the training data. Linear in :math:`t`, the rollout lies in the B-spline's
 span, so the function class is unchanged.
 
+With ``trajectory_anchor = "lane_paths"`` mode :math:`k` is a residual on the :math:`k`-th lane
+path of the ``lane-paths`` heuristic (:func:`lane_path_anchor`), and the initial prediction one on
+its first (the lane-following path),
+
+.. math::
+    \hat{\mathbf{p}}^{k,t}_i = \mathbf{a}^{k,t}_i + \Delta\hat{\mathbf{p}}^{k,t}_i, \qquad
+    \hat{\mathbf{p}}^{c,t}_i = \mathbf{a}^{1,t}_i + \Delta\hat{\mathbf{p}}^{c,t}_i,
+
+where :math:`\mathbf{a}^k_i` walks the agent's :math:`k`-th distinct lane path (farthest
+endpoints first, then the same paths at 0.8x, 1.2x, ... the speed; constant velocity without a
+matching lane) at the speed :math:`\lVert\bar{\mathbf{z}}_i\rVert` of the mean step vector
+above. Mode :math:`k` then starts from a route the map allows: the heads learn where agents leave
+their lane and how they change speed, and the score head, which sees every mode's endpoint,
+learns which route is taken. The anchors are inputs (no gradient) and add no parameters. A lane
+path follows the centre line's polyline, corners included; with B-spline trajectories each is
+replaced by its least-squares B-spline (:meth:`~ffinet_pyg.nn.trajectory_basis.TrajectoryBasis.project`,
+centimetres off on average), so that every trajectory stays smooth by construction.
+
 Which mode ranks first is a decoding choice the paper leaves to the argmax of the scores.
 :func:`rank_min_risk` instead gives the top score to the mode of least expected endpoint
 error under the predicted mixture (a minimum-Bayes-risk choice):
@@ -73,6 +91,19 @@ def constant_velocity_anchor(x: Tensor, x_mask: Tensor, num_future_steps: int, w
     return t[None, :, None] * v[:, None, :]
 
 
+def lane_path_anchor(data, num_future_steps: int, num_modes: int, lane_dilations, window: int) -> Tensor:
+    """``[N, K, T_p, 2]`` (agent frame, float32, no gradient): the ``lane-paths`` heuristic's K
+    modes (:class:`~ffinet_pyg.baselines.LanePaths`), walked at each agent's mean step vector of
+    its last ``window`` valid steps (:func:`constant_velocity_anchor`'s velocity)."""
+    from ..baselines import LanePaths          # baselines import the model's output type
+
+    agent = data["agent"]
+    with torch.no_grad(), torch.autocast(agent.x.device.type, enabled=False):
+        velocity = constant_velocity_anchor(agent.x, agent.x_mask, 1, window)[:, 0]       # [N, 2]
+        modes = LanePaths(num_future_steps, lane_dilations, num_modes).modes(data, velocity)
+    return modes.float()
+
+
 def rank_min_risk(traj: Tensor, logits: Tensor) -> Tensor:
     r"""Scores ``[N, K]`` with those of the argmax mode and of :math:`k^\star` (least expected
     endpoint distance to the mixture, module docstring) swapped; ``traj [N, K, T_p, 2]``.
@@ -103,7 +134,8 @@ class MultiModalPredictor(nn.Module):
         self.score = MLP3(2 * hidden, hidden, 1, norm)
 
     def forward(self, g: Tensor, anchor: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
-        """``anchor [N, T_p, 2]`` (optional): a rollout every mode is a residual on."""
+        """``anchor`` (optional): a rollout every mode is a residual on, ``[N, T_p, 2]``, or one
+        per mode, ``[N, K, T_p, 2]``."""
         if self.input_norm is not None:
             g = self.input_norm(g)
         raw = torch.stack([b(g) for b in self.branches], 1)
@@ -112,7 +144,7 @@ class MultiModalPredictor(nn.Module):
         else:                                                 # step vectors -> positions
             traj = raw.view(g.size(0), self.num_modes, self.num_future_steps, 2).float().cumsum(2)
         if anchor is not None:
-            traj = traj + anchor.unsqueeze(1)
+            traj = traj + (anchor.unsqueeze(1) if anchor.dim() == 3 else anchor)
         end = self.endpoint((traj[:, :, -1].detach() / self.endpoint_scale).to(g.dtype))   # [N, K, H]
         score = self.score(torch.cat([end, g.unsqueeze(1).expand(-1, self.num_modes, -1)], -1)).squeeze(-1)
         return traj, score

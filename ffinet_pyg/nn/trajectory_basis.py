@@ -81,6 +81,9 @@ class TrajectoryBasis(nn.Module):
         self.register_buffer("basis", torch.as_tensor(full[:, 1:], dtype=torch.float32), persistent=False)
         spacing = num_future_steps * np.diff(greville(num_points + 1, degree))          # [C] steps a point
         self.register_buffer("spacing", torch.as_tensor(spacing, dtype=torch.float32)[:, None], persistent=False)
+        # least-squares projection onto the basis' span: P = B (B^T B)^-1 B^T, [T_p, T_p]
+        proj = full[:, 1:] @ np.linalg.pinv(full[:, 1:])
+        self.register_buffer("projection", torch.as_tensor(proj, dtype=torch.float32), persistent=False)
 
     def forward(self, increments: Tensor) -> Tensor:
         """``increments [..., C, 2]`` (metres a step, module docstring) -> positions ``[..., T_p, 2]``."""
@@ -88,6 +91,12 @@ class TrajectoryBasis(nn.Module):
         # reach tens of metres
         points = (increments.float() * self.spacing.float()).cumsum(-2)
         return torch.einsum("tc,...cd->...td", self.basis.float(), points)
+
+    def project(self, positions: Tensor) -> Tensor:
+        """The curve of the basis nearest to ``positions [..., T_p, 2]`` (least squares over the
+        ``T_p`` positions, the origin fixed): smooth, and the positions themselves where they lie
+        in the span."""
+        return torch.einsum("ts,...sd->...td", self.projection.float(), positions.float())
 
     def __repr__(self) -> str:
         return (f"{self.__class__.__name__}(num_future_steps={self.num_future_steps}, "
