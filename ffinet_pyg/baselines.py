@@ -178,7 +178,11 @@ class LaneGraph:
         ahead = torch.where(nxt >= 0, _wrap(self.heading[nxt.clamp(min=0)] - self.heading[li]).abs(),
                             torch.zeros_like(dist))
         cost = dist + MATCH_TURN_COST * (angle[ok] + ahead)
-        order = torch.argsort(ai.double() * 1e6 + cost.double())
+        # by agent, then cost, then lane node: radius() lists neighbours in an order that may vary
+        # from run to run (its threads), and equal costs (overlapping lane pieces) must not follow it
+        order = torch.argsort(li, stable=True)
+        order = order[torch.argsort(cost[order], stable=True)]
+        order = order[torch.argsort(ai[order], stable=True)]
         return ai[order], li[order], dist[order], along[order]
 
     def walk(self, start: Tensor, need: Tensor, branch: bool, max_paths: int = MAX_PATHS,

@@ -201,3 +201,31 @@ def test_where_a_turn_lane_leaves_the_straight_one_the_straight_one_is_followed(
     data = scene([approach, turn, straight], [(0, 1), (0, 2)], [(1.0, 0.05, 0.0, 1.0)])
     traj = to_scene(LaneFollowing(T_P, DIL)(data).traj, data)[0, 0].numpy()
     assert abs(traj[-1, 1]) < 0.5 and traj[-1, 0] == pytest.approx(31.0, abs=0.2)
+
+
+def test_matches_do_not_depend_on_the_order_radius_lists_neighbours(monkeypatch):
+    """radius() may list neighbours in another order from run to run (its threads): where two lane
+    pieces overlap exactly (equal match costs), the match, and so every lane path, must stay the
+    same. Here the neighbour list is reversed and shuffled."""
+    import torch_cluster
+
+    from ffinet_pyg.baselines import LaneGraph
+
+    straight = [[0, 0], [20, 0], [40, 0], [60, 0]]
+    data = scene([straight, straight, [[20, 0], [30, 5], [40, 20]]], [(0, 2)],
+                 [(10.0, 0.5, 0.0, 1.0), (35.0, -0.3, 0.0, 0.8)])
+    lanes = LaneGraph(data, DIL)
+    expected = lanes.match(data["agent"])
+    paths = LanePaths(T_P, DIL)(data).traj
+    original = torch_cluster.radius
+    for shuffle in (lambda n: torch.arange(n - 1, -1, -1), lambda n: torch.randperm(n, generator=torch.Generator().manual_seed(3))):
+        def reordered(*args, **kwargs):
+            row, col = original(*args, **kwargs)
+            o = shuffle(row.numel())
+            return row[o], col[o]
+        monkeypatch.setattr(torch_cluster, "radius", reordered)
+        got = LaneGraph(data, DIL).match(data["agent"])
+        for a, b in zip(got, expected):
+            torch.testing.assert_close(a, b, atol=0, rtol=0)
+        torch.testing.assert_close(LanePaths(T_P, DIL)(data).traj, paths, atol=0, rtol=0)
+    assert expected[0].numel() >= 4                      # both agents match both copies of the lane
