@@ -11,7 +11,12 @@ Each run is a full main job (same data, preset and 14-minute budget), its model 
 
 (Table V's baseline: no current fusion, no future feedback, no global fusion.) Reads each run's
 ``metrics.json`` (the holdout split) and ``also_eval/*.json`` (real scenes), and its epochs from
-``run/metrics.csv``.
+``run/metrics.csv``. ``--keep OLD.json`` carries the runs an earlier call recorded (their folders
+may be gone) into the table, under their labels; a run folder given again replaces its old record,
+and ``--drop DIR`` leaves one out (a run made before a fix, say)::
+
+    python benchmarks/main_job_rows.py --keep benchmarks/results/table_v_main.json \
+        --run "full FFINet=runs/tv-full-s2" --run "baseline=runs/tv-base-s2" --out benchmarks/results/table_v_main.json
 """
 
 from __future__ import annotations
@@ -50,17 +55,34 @@ def read_run(path: Path) -> Dict:
 
 def main(argv: List[str] = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--run", action="append", required=True, help="LABEL=RUN_DIR (repeat; a label per row)")
+    ap.add_argument("--run", action="append", default=[], help="LABEL=RUN_DIR (repeat; a label per row)")
+    ap.add_argument("--keep", default=None, help="an earlier --out JSON whose runs join the table")
+    ap.add_argument("--drop", action="append", default=[], help="a run folder of --keep to leave out (repeat)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     runs: Dict[str, List[Dict]] = {}
+    given = {spec.partition("=")[2] for spec in args.run}
+    if args.keep:
+        try:
+            old = json.loads(Path(args.keep).read_text())["rows"]
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            print(f"error: --keep {args.keep}: not a table this script wrote ({e})", file=sys.stderr)
+            return 2
+        for label, row in old.items():
+            for r in row["runs"]:
+                if r["dir"] not in given and r["dir"] not in args.drop:
+                    runs.setdefault(label, []).append(r)
     for spec in args.run:
         label, _, path = spec.partition("=")
         if not path or not (Path(path) / "metrics.json").is_file():
             print(f"error: --run {spec}: expected LABEL=RUN_DIR with RUN_DIR/metrics.json", file=sys.stderr)
             return 2
         runs.setdefault(label, []).append({"dir": path, **read_run(Path(path))})
-    keys = [k for k in next(iter(runs.values()))[0] if isinstance(next(iter(runs.values()))[0][k], float)]
+    if not runs:
+        print("error: no runs: give --run LABEL=RUN_DIR or --keep OLD.json", file=sys.stderr)
+        return 2
+    first = next(iter(runs.values()))[0]
+    keys = [k for k in first if isinstance(first[k], float)]
     rows, summary = [], {}
     for label, rs in runs.items():
         stats = {}
