@@ -135,6 +135,12 @@ class FFINetConfig:
     #: (g's variance reaches ~15 at initialisation), which would drown the endpoint half of
     #: the score head's input [MLP^4(endpoint), g_i] (paper: False).
     predictor_input_norm: bool = False
+    #: a learned vector per mode index joins the endpoint half of the score input,
+    #: [MLP^4(p^{k,T}) + m_k, g_i] (paper: False, the score head is shared by the modes and does
+    #: not know which it scores). With ``trajectory_anchor = "lane_paths"`` mode k has a role
+    #: (mode 1 the lane-following path, the rest other routes, then speed variants), and m_k
+    #: lets the scores learn how often each role is taken.
+    score_mode_embedding: bool = False
     #: L2L (and the lane encoder's LaneGCN) get the relative terms (Delta p, Delta theta)
     #: of every lane edge, as Eq. 10 writes phi(o_xi, o_zeta, Delta p, theta) (paper's
     #: reference LaneGCN: False).

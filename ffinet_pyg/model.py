@@ -106,7 +106,8 @@ class FFINet(nn.Module):
             self.global_fusion = GlobalFusion(h, cfg.num_lane_relations, cfg.l2l_layers, rel, norm,
                                               lane_edge_dim=lane_edge_dim, **block)
         self.predictor = MultiModalPredictor(h, cfg.num_modes, cfg.num_future_steps, norm, cfg.endpoint_scale,
-                                             cfg.predictor_input_norm, cfg.control_points)
+                                             cfg.predictor_input_norm, cfg.control_points,
+                                             cfg.score_mode_embedding)
 
     def forward(self, data) -> FFINetOutput:
         cfg = self.config

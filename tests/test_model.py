@@ -432,3 +432,31 @@ def test_every_norm_normalizes_the_last_dimension_and_the_model_trains_with_it(s
         model.eval()
         with torch.no_grad():
             assert torch.isfinite(model(batch).traj).all()
+
+
+def test_score_mode_embedding_starts_as_the_shared_head_and_tells_modes_apart():
+    """m_k is zero at the start (the paper's scores exactly); set, it moves mode k's score by the
+    score MLP of [MLP^4(endpoint) + m_k, g], computed here by hand."""
+    from ffinet_pyg.modules.predictor import MultiModalPredictor
+
+    torch.manual_seed(0)
+    plain = MultiModalPredictor(16, 4, 30, trajectory_points=6)
+    with_m = MultiModalPredictor(16, 4, 30, trajectory_points=6, mode_embedding=True)
+    missing, unexpected = with_m.load_state_dict(plain.state_dict(), strict=False)
+    assert missing == ["mode_embedding"] and not unexpected
+    g = torch.randn(5, 16)
+    anchor = torch.randn(5, 4, 30, 2).cumsum(2)
+    t0, s0 = plain(g, anchor)
+    t1, s1 = with_m(g, anchor)
+    assert torch.equal(t0, t1) and torch.equal(s0, s1)
+    with torch.no_grad():
+        with_m.mode_embedding.copy_(torch.randn(4, 16))
+    t2, s2 = with_m(g, anchor)
+    assert torch.equal(t0, t2)                                  # the trajectories do not see m_k
+    end = plain.endpoint(t0[:, :, -1] / plain.endpoint_scale) + with_m.mode_embedding
+    ref = plain.score(torch.cat([end, g[:, None].expand(-1, 4, -1)], -1)).squeeze(-1)
+    assert torch.allclose(s2, ref, atol=1e-6) and not torch.allclose(s2, s0)
+    # the flag reaches the model from the config, and a model without it has no such parameter
+    names = {n for n, _ in FFINet(FFINetConfig(hidden=16, score_mode_embedding=True)).named_parameters()}
+    assert "predictor.mode_embedding" in names
+    assert not any("mode_embedding" in n for n, _ in FFINet(FFINetConfig(hidden=16)).named_parameters())

@@ -56,6 +56,15 @@ path follows the centre line's polyline, corners included; with B-spline traject
 replaced by its least-squares B-spline (:meth:`~ffinet_pyg.nn.trajectory_basis.TrajectoryBasis.project`,
 centimetres off on average), so that every trajectory stays smooth by construction.
 
+With ``score_mode_embedding`` the score head also knows which mode it scores,
+
+.. math::
+    s^k_i = \operatorname{MLP}^3([\operatorname{MLP}^4(\hat{\mathbf{p}}^{k,T_p}_i) + \mathbf{m}_k, \mathbf{g}_i]),
+
+a learned :math:`\mathbf{m}_k` per mode (zero at the start). The shared score head of Eq. 13 sees
+only a mode's endpoint; with the lane-path anchor each mode has a role (the first the lane-following
+path), and :math:`\mathbf{m}_k` lets the scores learn how often each role is the one taken.
+
 Which mode ranks first is a decoding choice the paper leaves to the argmax of the scores.
 :func:`rank_min_risk` instead gives the top score to the mode of least expected endpoint
 error under the predicted mixture (a minimum-Bayes-risk choice):
@@ -121,7 +130,8 @@ class MultiModalPredictor(nn.Module):
     """Returns ``(trajectories [N, K, T_p, 2], score logits [N, K])``."""
 
     def __init__(self, hidden: int, num_modes: int, num_future_steps: int, norm: str = "layer",
-                 endpoint_scale: float = 1.0, input_norm: bool = False, trajectory_points: int = 0) -> None:
+                 endpoint_scale: float = 1.0, input_norm: bool = False, trajectory_points: int = 0,
+                 mode_embedding: bool = False) -> None:
         super().__init__()
         self.input_norm = make_norm(norm, hidden) if input_norm else None
         self.num_modes = num_modes
@@ -132,6 +142,8 @@ class MultiModalPredictor(nn.Module):
         self.branches = nn.ModuleList([MLP3(hidden, hidden, 2 * outputs, norm) for _ in range(num_modes)])
         self.endpoint = MLP2(2, hidden)                      # MLP^4
         self.score = MLP3(2 * hidden, hidden, 1, norm)
+        # m_k: zero at the start, so an untrained head scores as the paper's does
+        self.mode_embedding = nn.Parameter(torch.zeros(num_modes, hidden)) if mode_embedding else None
 
     def forward(self, g: Tensor, anchor: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
         """``anchor`` (optional): a rollout every mode is a residual on, ``[N, T_p, 2]``, or one
@@ -146,5 +158,7 @@ class MultiModalPredictor(nn.Module):
         if anchor is not None:
             traj = traj + (anchor.unsqueeze(1) if anchor.dim() == 3 else anchor)
         end = self.endpoint((traj[:, :, -1].detach() / self.endpoint_scale).to(g.dtype))   # [N, K, H]
+        if self.mode_embedding is not None:
+            end = end + self.mode_embedding.to(end.dtype)                                  # + m_k
         score = self.score(torch.cat([end, g.unsqueeze(1).expand(-1, self.num_modes, -1)], -1)).squeeze(-1)
         return traj, score
