@@ -139,8 +139,10 @@ class FFINet(nn.Module):
             anchor = init_anchor = constant_velocity_anchor(agent.x, agent.x_mask, cfg.num_future_steps,
                                                             cfg.anchor_window)
         elif cfg.trajectory_anchor == "lane_paths":
-            anchor = lane_path_anchor(data, cfg.num_future_steps, cfg.num_modes, cfg.lane_dilations,
-                                      cfg.anchor_window)                               # a^k_i
+            anchor = agent.lane_anchor if "lane_anchor" in agent else None            # kept graphs'
+            if anchor is None or tuple(anchor.shape[1:]) != (cfg.num_modes, cfg.num_future_steps, 2):
+                anchor = lane_path_anchor(data, cfg.num_future_steps, cfg.num_modes, cfg.lane_dilations,
+                                          cfg.anchor_window)                           # a^k_i
             if self.predictor.basis is not None:
                 # the B-spline nearest each lane path: every trajectory stays in the basis' span
                 anchor = self.predictor.basis.project(anchor)

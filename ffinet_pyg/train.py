@@ -223,6 +223,7 @@ class Trainer:
             for i in tqdm(range(len(ds)), desc=f"build {ds.split} graphs (kept in memory)", unit="scene",
                           disable=not self.dist.is_main or self.args.no_progress, dynamic_ncols=True):
                 ds[i]
+            ds.attach_lane_anchors()           # walked once here, not in every step
 
     # ---------------------------------------------------------------- training
     def _train_epoch(self, epoch: int, lr: float) -> Dict[str, float]:

@@ -3,6 +3,8 @@ baseline for a one-step window. Lane paths: the lane-paths baseline itself for a
 hand-made lane walked at the window's mean speed, constant velocity without lanes. With either, a
 model with zero residual heads forecasts exactly the anchor."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -170,3 +172,49 @@ def test_lane_path_anchor_config_is_checked():
     with pytest.raises(Exception, match="lane_dilations must include 1"):
         FFINetConfig(trajectory_anchor="lane_paths", lane_dilations=(2, 4))
     FFINetConfig(trajectory_anchor="lane_paths", num_modes=3)
+
+
+def test_kept_graphs_carry_the_anchors_the_model_would_walk(synthetic_root):
+    """Graphs kept in memory get their lane-path anchors, walked on batches of scenes; batched again,
+    they are the anchors walked on the training batch, and the model forecasts the same with them
+    as without (it walks them itself)."""
+    from torch_geometric.loader import DataLoader
+
+    from ffinet_pyg import FFINet, FFINetConfig
+    from ffinet_pyg.data import AV2Dataset
+    from ffinet_pyg.modules.predictor import lane_path_anchor
+
+    cfg = FFINetConfig(hidden=16, lane_points=5)
+    kept = AV2Dataset(synthetic_root, "train", config=cfg, progress=False, keep_in_memory=True)
+    plain = AV2Dataset(synthetic_root, "train", config=cfg, progress=False)
+    assert kept.attach_lane_anchors() == 0                      # nothing kept yet
+    for i in range(len(kept)):
+        kept[i]
+    assert kept.attach_lane_anchors() == 3 and kept.attach_lane_anchors() == 0
+    assert "lane_anchor" in kept[0]["agent"] and "lane_anchor" not in plain[0]["agent"]
+    assert plain.attach_lane_anchors() == 0                     # graphs read from disk are not kept
+    batch = next(iter(DataLoader(kept, batch_size=3)))
+    walked = lane_path_anchor(batch, cfg.num_future_steps, cfg.num_modes, cfg.lane_dilations, cfg.anchor_window)
+    assert batch["agent"].lane_anchor.shape == (batch["agent"].num_nodes, 6, 60, 2)
+    assert torch.allclose(batch["agent"].lane_anchor, walked, atol=1e-5)
+    moved = (walked[:, :, -1] - walked[:, :, 0]).norm(dim=-1)
+    assert bool((moved > 1.0).any())                             # the scenes' agents do move along lanes
+    torch.manual_seed(0)
+    model = FFINet(cfg).eval()
+    with torch.no_grad():
+        with_kept = model(batch)
+        without = model(next(iter(DataLoader(plain, batch_size=3))))
+    assert torch.allclose(with_kept.traj, without.traj, atol=1e-4)
+    assert torch.allclose(with_kept.logits, without.logits, atol=1e-4)
+    # anchors of another shape (a model of fewer modes) are not used: the model walks its own
+    few = dataclasses.replace(cfg, num_modes=3)
+    torch.manual_seed(0)
+    small = FFINet(few).eval()
+    with torch.no_grad():
+        out = small(batch)
+    assert out.traj.shape[1] == 3
+    # no anchors kept for a config without the lane-path anchor
+    none = AV2Dataset(synthetic_root, "train", config=dataclasses.replace(cfg, trajectory_anchor="none"),
+                      progress=False, keep_in_memory=True)
+    none[0]
+    assert none.attach_lane_anchors() == 0 and "lane_anchor" not in none[0]["agent"]

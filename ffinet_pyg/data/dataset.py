@@ -302,6 +302,39 @@ def default_cache_root(root: PathLike) -> Path:
 
 
 # ------------------------------------------------------------------ dataset
+#: agents a scene, for the memory estimate of kept lane-path anchors (the default data: 21 on average)
+ANCHOR_AGENTS_ESTIMATE = 32
+
+
+def attach_lane_anchors(graphs: List[HeteroData], config: FFINetConfig, batch_size: int = 64) -> int:
+    """Where ``config`` anchors the modes on lane paths (``trajectory_anchor = "lane_paths"``),
+    store each scene's anchors as ``data["agent"].lane_anchor [N, K, T_p, 2]`` (float32, agent
+    frame, the lane-paths walk before any B-spline fit), so that graphs kept in memory walk their
+    lane paths once instead of in every training step. The walk runs on batches of
+    ``batch_size`` scenes (a scene alone costs about 7x as much a scene: the walk's Python loops
+    run over walk steps, not agents) and each scene keeps its own rows. Graphs that already hold
+    anchors are skipped; returns how many got them. The model reads them where their shape is its
+    own (:meth:`FFINet.forward`) and otherwise walks the batch itself; both give the same anchors
+    (tested). ``anchor_window``, ``lane_dilations``, ``num_modes`` and ``num_future_steps`` are the
+    config's: a model must use the same ones."""
+    if config.trajectory_anchor != "lane_paths":
+        return 0
+    from torch_geometric.data import Batch
+
+    from ..modules.predictor import lane_path_anchor      # the model's own walk
+
+    todo = [g for g in graphs if "lane_anchor" not in g["agent"]]
+    for i in range(0, len(todo), batch_size):
+        chunk = todo[i:i + batch_size]
+        batch = Batch.from_data_list(chunk)
+        anchor = lane_path_anchor(batch, config.num_future_steps, config.num_modes, config.lane_dilations,
+                                  config.anchor_window)
+        ptr = batch["agent"].ptr.tolist()
+        for j, g in enumerate(chunk):
+            g["agent"].lane_anchor = anchor[ptr[j]:ptr[j + 1]].clone()
+    return len(todo)
+
+
 class AV2Dataset(Dataset):
     r"""Argoverse 2 motion-forecasting scenes as ``HeteroData`` scene graphs.
 
@@ -320,7 +353,8 @@ class AV2Dataset(Dataset):
         transform: applied to every scene on access, as in PyG (to a copy of a kept graph).
         keep_in_memory: keep each graph once built and serve it from memory after that (per
             process: a DataLoader worker keeps its own, so workers should be persistent).
-            :func:`memory_estimate` says what a split would take.
+            :func:`memory_estimate` says what a split would take; :meth:`attach_lane_anchors`
+            adds the kept graphs' lane-path anchors.
     """
 
     def __init__(self, root: PathLike, split: str = "train", config: Optional[FFINetConfig] = None,
@@ -375,12 +409,22 @@ class AV2Dataset(Dataset):
         # a transform may change a graph in place: it gets a copy, so the kept one stays as built
         return data.clone() if self.transform is not None else data
 
+    def attach_lane_anchors(self) -> int:
+        """Every kept graph's lane-path anchors (:func:`attach_lane_anchors`), where the config has
+        them and no ``transform`` may change a graph after them; returns how many graphs got them."""
+        if not self.keep_in_memory or self.transform is not None:
+            return 0
+        return attach_lane_anchors(list(self._memory.values()), self.config)
+
     def memory_estimate(self) -> int:
         """Bytes the kept graphs of this split would take: the compact records on disk times the
         measured ratio of a built graph to its record (3.5 at the CPU preset), plus Python's
         objects (about 64 KB a scene)."""
         disk = sum(os.path.getsize(self.cache_dir / f"{sid}.pt") for sid in self._ids)
-        return int(4 * disk + 65536 * len(self._ids))
+        anchors = 0
+        if self.config.trajectory_anchor == "lane_paths":    # attach_lane_anchors: K x T_p x 2 floats an agent
+            anchors = 4 * 2 * self.config.num_modes * self.config.num_future_steps * ANCHOR_AGENTS_ESTIMATE
+        return int(4 * disk + (65536 + anchors) * len(self._ids))
 
     def __repr__(self) -> str:
         return f"AV2Dataset({len(self)}, split={self.split!r}, cache={str(self.cache_dir)!r})"
