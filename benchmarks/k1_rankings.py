@@ -13,8 +13,8 @@ Rankings (each agent's K trajectories stay as they are; only the choice of the f
   prediction :math:`\\hat{\\mathbf{p}}^c_i` (future feedback's single trajectory, trained by regression);
 
 and, not a ranking, ``initial``: the initial prediction itself, and ``oracle``: the best mode.
-Groups: focal agents, every agent with a full 6 s future, moving ones (truth ends 2 m or more from
-where it stands), pedestrians. ``ROOT:SPLIT`` reads a split; a bare folder of scenario folders is
+Groups: every agent with a full 6 s future, then ``top_mode.py``'s groups (focal, scored, moving
+vehicles, standing, pedestrians). ``ROOT:SPLIT`` reads a split; a bare folder of scenario folders is
 read as it is. Choose on a validation split, never on the split you report.
 """
 
@@ -29,13 +29,13 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine, print_table, write_json  # noqa: E402
+from top_mode import groups  # noqa: E402
 
 CHOICES = ("probability", "min_risk", "nearest_initial", "initial", "oracle")
 
 
 @torch.no_grad()
 def study(model, loader) -> Dict[str, Dict[str, float]]:
-    from ffinet_pyg.data.av2_reader import FOCAL_TRACK, OBJECT_TYPES
     from ffinet_pyg.modules.predictor import rank_min_risk
 
     sums: Dict[str, Dict[str, float]] = {}
@@ -44,10 +44,7 @@ def study(model, loader) -> Dict[str, Dict[str, float]]:
         if out.init_traj is None:
             raise SystemExit("error: this checkpoint has no initial prediction (future feedback off)")
         a = batch["agent"]
-        full = a.y_mask.all(1)
-        moved = a.y[:, -1].norm(dim=-1) >= 2.0
-        groups = {"focal": full & (a.category == FOCAL_TRACK), "all with a future": full, "moving": full & moved,
-                  "pedestrians": full & (a.object_type == OBJECT_TYPES.index("pedestrian"))}
+        masks = {"all with a future": a.y_mask.all(1), **groups(a)}
         end = out.traj[:, :, -1]                                                # [N, K, 2]
         fde = (end - a.y[:, None, -1]).norm(dim=-1)                             # [N, K]
         rows = torch.arange(fde.size(0))
@@ -57,7 +54,7 @@ def study(model, loader) -> Dict[str, Dict[str, float]]:
                 "oracle": fde.argmin(-1)}
         err = {k: fde[rows, v] for k, v in pick.items()}
         err["initial"] = (out.init_traj[:, -1] - a.y[:, -1]).norm(dim=-1)
-        for g, m in groups.items():
+        for g, m in masks.items():
             s = sums.setdefault(g, {"agents": 0, **{c: 0.0 for c in CHOICES}})
             s["agents"] += int(m.sum())
             for c in CHOICES:
