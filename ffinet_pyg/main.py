@@ -44,6 +44,9 @@ from .sim.scenarios import GENERATOR_VERSION
 #: 14-minute budget. A variant with 3-point lane segments and 2 L2L layers trains 1.5-1.8x faster
 #: and fits 5-7 epochs, but was not better over three runs (pedestrians worse; measured 2026-12-15,
 #: the figures are in git history).
+#: the main job trains at least this many epochs whatever the CPU: where whole epochs would not fit
+#: its budget, each is a random subset of the training scenes (``train --min-epochs``)
+MIN_EPOCHS = 3
 CPU_PRESET = dict(hidden=32, lane_points=5, actor_channels=(16, 32, 32), batch_size=16, epochs=6, lr_decay_epoch=5)
 #: versioned with the generator (``sim.scenarios.GENERATOR_VERSION``): data of an older generator
 #: under another name is left as it is, never mixed in or overwritten
@@ -156,7 +159,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f"error: --report-only: no trained run in {run} (no best.pt); run the main job first", file=sys.stderr)
         return 2
     train_args = ["--data-root", str(root), "--out", str(run), "--config", str(cfg_file),
-                  "--time-limit", str(args.minutes * 60), "--preprocess-workers", str(args.workers),
+                  "--time-limit", str(args.minutes * 60), "--min-epochs", str(MIN_EPOCHS),
+                  "--preprocess-workers", str(args.workers),
                   "--workers", main_job_loader_workers()]
     if (run / "last.pt").exists():
         train_args.append("--resume")

@@ -82,6 +82,29 @@ def learning_rate(cfg: FFINetConfig, epoch: int) -> float:
     return cfg.lr if epoch < cfg.lr_decay_epoch else cfg.lr_decayed
 
 
+#: validation's cost per scene as a fraction of a training step's (forward only, no backward, no
+#: optimizer step), used to size epochs before the first validation has been timed. Measured on
+#: 2 cores (AMD EPYC, AVX2, 2026-12-17, CPU preset): 0.39 a scene; rounded up, so that a budget
+#: plan errs towards shorter epochs.
+VAL_COST_RATIO = 0.5
+#: share of the per-epoch budget an epoch sized by :func:`epoch_batches` may fill: epochs vary by a
+#: few percent with the host's speed, and the last one must still fit
+EPOCH_SIZE_MARGIN = 0.9
+
+
+def epoch_batches(min_epochs: int, remaining: float, seconds_per_batch: float, full_batches: int,
+                  val_seconds: float) -> Optional[int]:
+    """Batches an epoch may have so that ``min_epochs`` epochs, each with its validation
+    (``val_seconds``), fit in ``remaining`` seconds; ``None`` where full epochs of
+    ``full_batches`` fit. At least one batch an epoch, at most ``full_batches``."""
+    if min_epochs <= 1 or remaining <= 0 or seconds_per_batch <= 0:
+        return None
+    if min_epochs * (full_batches * seconds_per_batch + val_seconds) <= remaining:
+        return None
+    per_epoch = EPOCH_SIZE_MARGIN * remaining / min_epochs - val_seconds
+    return max(1, min(full_batches, int(per_epoch // seconds_per_batch)))
+
+
 def planned_epochs(cfg: FFINetConfig, epoch: int, time_limit: Optional[float], elapsed: float,
                    epoch_seconds: List[float]) -> int:
     """How many epochs the run will have, judged before ``epoch`` (0-based): ``cfg.epochs``, or
@@ -122,6 +145,8 @@ class Trainer:
         self.out = check_output_dir(args.out)
         self.start_epoch, self.step, self.history = 0, 0, []
         self.best: Optional[float] = None
+        #: batches an epoch, where --min-epochs made epochs shorter than the training split
+        self.epoch_batches: Optional[int] = None
         state = None
         if args.resume:
             state = self._resume_state()
@@ -141,6 +166,7 @@ class Trainer:
             self.start_epoch, self.step = state["epoch"], state["step"]
             extra = state.get("extra", {})
             self.best, self.history = extra.get("best"), list(extra.get("history", []))
+            self.epoch_batches = extra.get("epoch_batches")
             if self.best is not None and not (self.out / "best.pt").is_file():
                 # a run whose best.pt was lost (deleted, or a kill between the two writes of an older
                 # version): forget the recorded best, so that the next epoch writes best.pt again
@@ -226,6 +252,28 @@ class Trainer:
             ds.attach_lane_anchors()           # walked once here, not in every step
 
     # ---------------------------------------------------------------- training
+    def _size_epochs(self, epoch_start: float, seconds: float, batches: int) -> None:
+        """``--min-epochs`` under ``--time-limit``: after the first ``batches`` steps of the first
+        epoch (``seconds`` of them), make every epoch a random subset of the training scenes, short
+        enough that ``min_epochs`` epochs and their validations fit what the budget left when this
+        epoch began (all processes take process 0's decision)."""
+        a = self.args
+        remaining = a.time_limit - (epoch_start - self.run_start)
+        per_batch = seconds / batches
+        n_val = len(self.val_set) if self.val_set is not None else 0
+        val_seconds = VAL_COST_RATIO * n_val * per_batch / self.cfg.batch_size
+        full = len(self.train_loader)
+        planned = epoch_batches(a.min_epochs, remaining, per_batch, full, val_seconds)
+        planned = int(self.dist.all_sum(torch.tensor((planned or 0) if self.dist.is_main else 0,
+                                                     device=self.device)).item())
+        if planned:
+            self.epoch_batches = planned
+            if self.dist.is_main:
+                print(f"\ntime limit of {a.time_limit:.0f} s: {a.min_epochs} epochs of {full} batches would not fit "
+                      f"({per_batch:.2f} s a batch, {full * per_batch:.0f} s an epoch); each epoch is {planned} "
+                      f"batches of a fresh shuffle instead ({planned * self.cfg.batch_size * self.dist.world_size}"
+                      f" of the {len(self.train_set)} training scenes; --min-epochs {a.min_epochs})", flush=True)
+
     def _train_epoch(self, epoch: int, lr: float) -> Dict[str, float]:
         from tqdm import tqdm
 
@@ -236,9 +284,16 @@ class Trainer:
             group["lr"] = lr
         totals = {k: 0.0 for k in LOSS_KEYS}
         batches, scenes, start = 0, 0, time.perf_counter()
+        full = len(self.train_loader)
+        # --min-epochs: the first epoch of a run times its first few steps, then sizes every epoch
+        probe = (min(full, max(5, math.ceil(0.05 * full))) if self.args.min_epochs > 1 and self.args.time_limit
+                 and self.epoch_batches is None and epoch == 0 else 0)
         bar = tqdm(self.train_loader, desc=f"epoch {epoch + 1}/{self.cfg.epochs}", unit="batch",
+                   total=min(full, self.epoch_batches or full),
                    disable=not self.dist.is_main or self.args.no_progress, dynamic_ncols=True)
         for batch in bar:
+            if self.epoch_batches is not None and batches >= self.epoch_batches:
+                break                     # every process stops at the same batch: the count is shared
             batch = batch.to(self.device, non_blocking=True)
             with self.precision.autocast():
                 out = self.net(batch)
@@ -265,10 +320,14 @@ class Trainer:
             if self.dist.is_main:
                 self._log_step(epoch, values, n)
                 bar.set_postfix(loss=f"{values['total']:.3f}", scenes_s=f"{scenes / (time.perf_counter() - start):.1f}")
+            if batches == probe:
+                self._size_epochs(start, time.perf_counter() - start, batches)
+                if self.epoch_batches is not None:
+                    bar.total = self.epoch_batches
         bar.close()
         elapsed = time.perf_counter() - start
         row = {f"train_{k}": v / max(1, batches) for k, v in totals.items()}
-        row.update(train_scenes_per_s=scenes / max(elapsed, 1e-9), train_seconds=elapsed)
+        row.update(train_scenes=scenes, train_scenes_per_s=scenes / max(elapsed, 1e-9), train_seconds=elapsed)
         return row
 
     def _log_step(self, epoch: int, values: Dict[str, float], scenes: int) -> None:
@@ -325,7 +384,7 @@ class Trainer:
                   f"{self.cfg.epochs} epochs (lr {self.cfg.lr:g} -> {self.cfg.lr_decayed:g} "
                   + (f"at epoch {self.cfg.lr_decay_epoch})" if self.cfg.lr_schedule == "step" else
                      "geometrically over the epochs that fit)"))
-        run_start = time.perf_counter()
+        run_start = self.run_start = time.perf_counter()
         self._build_kept_graphs()
         stopped_early = False
         epoch_seconds: List[float] = []
@@ -357,13 +416,15 @@ class Trainer:
             row.update(self._train_epoch(epoch, lr))
             row["step"] = self.step
             if self.dist.is_main:
+                val_start = time.perf_counter()
                 row.update(self._validate())
+                row["val_seconds"] = time.perf_counter() - val_start
                 score = row.get(SELECT_METRIC, row["train_total"])
                 improved = self.best is None or (math.isfinite(score) and score < self.best)
                 if improved:
                     self.best = score
                 self.history.append(row)
-                extra = {"best": self.best, "history": self.history}
+                extra = {"best": self.best, "history": self.history, "epoch_batches": self.epoch_batches}
                 # best.pt first: last.pt records this epoch as the best, so a kill between the two
                 # writes must leave the new best.pt (and the old last.pt, which redoes this epoch)
                 if improved:
@@ -382,6 +443,8 @@ class Trainer:
                    "best_val_brier_minFDE_k6" if self.val_set is not None else "best_train_loss": self.best,
                    "last": self.history[-1] if self.history else {},
                    "seconds_this_session": time.perf_counter() - run_start, "stopped_by_time_limit": stopped_early,
+                   "epoch_batches": self.epoch_batches or len(self.train_loader),
+                   "epoch_batches_full": len(self.train_loader),
                    "world_size": self.dist.world_size, "device": str(self.device), "amp": self.precision.amp,
                    "compile": bool(self.args.compile), "config": self.cfg.to_dict()}
         if self.dist.is_main:
@@ -442,6 +505,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--time-limit", type=positive_float, default=None,
                         help="seconds: start no epoch that would end after this (judged by the longest epoch so far); "
                              "the last epoch that fits runs at the decayed learning rate")
+    parser.add_argument("--min-epochs", type=positive_int, default=1,
+                        help="with --time-limit: where fewer than N whole epochs (each with its validation) would "
+                             "fit, time the first steps and make every epoch a random subset of the training scenes, "
+                             "short enough that N fit (default 1: epochs are always the whole split)")
     add_speed_args(parser)
     add_threads_arg(parser)
     add_config_args(parser)

@@ -529,3 +529,28 @@ def test_graphs_kept_in_memory_train_the_same_run(data_root, tmp_path):
         assert res.returncode == 0, res.stderr
         runs[keep] = read_csv(run / "steps.csv")
     assert runs["on"] == runs["off"] and len(runs["on"]) >= 4
+
+
+def test_min_epochs_makes_every_epoch_the_planned_number_of_batches(data_root, tmp_path, monkeypatch):
+    """--min-epochs under --time-limit: once the first epoch's probe has sized the epochs (here forced
+    to 6 batches of the 8; the probe is 5), every epoch trains exactly that many, validates, and the run records it;
+    without --min-epochs the same run trains whole epochs."""
+    from ffinet_pyg import train
+
+    monkeypatch.setattr(train, "epoch_batches", lambda *a, **k: 6)
+    args = ["--data-root", data_root, "--epochs", 3, "--hidden", "32", "--batch-size", 1, "--no-progress",
+            "--time-limit", 1e6]
+    res = run_module("ffinet_pyg.train", *args, "--out", tmp_path / "short", "--min-epochs", 3)
+    assert res.returncode == 0, res.stderr
+    assert "each epoch is 6 batches of a fresh shuffle" in res.stdout
+    steps = read_csv(tmp_path / "short" / "steps.csv")
+    assert [int(r["epoch"]) for r in steps] == [1] * 6 + [2] * 6 + [3] * 6
+    rows = read_csv(tmp_path / "short" / "metrics.csv")
+    assert [int(float(r["train_scenes"])) for r in rows] == [6, 6, 6] and all(r["val_minFDE_k6"] for r in rows)
+    summary = json.loads((tmp_path / "short" / "summary.json").read_text())
+    assert (summary["epoch_batches"], summary["epoch_batches_full"]) == (6, 8)
+    assert load_checkpoint(tmp_path / "short" / "last.pt")["extra"]["epoch_batches"] == 6
+
+    res = run_module("ffinet_pyg.train", *args, "--out", tmp_path / "whole")
+    assert res.returncode == 0, res.stderr
+    assert len(read_csv(tmp_path / "whole" / "steps.csv")) == 24

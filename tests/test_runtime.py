@@ -176,6 +176,30 @@ def test_budget_plan_stops_and_keeps_a_decayed_last_epoch():
     assert budget_plan(840.0, 720.0, [170.0, 180.0, 180.0]) == (True, True)
 
 
+def test_epoch_batches_is_the_longest_epoch_that_lets_min_epochs_fit():
+    """--min-epochs: the batches an epoch may have are the most for which min_epochs epochs, each
+    with its validation, fit the budget's margin (brute force over every count); None where whole
+    epochs fit, at least one batch however tight the budget."""
+    import random
+
+    from ffinet_pyg.train import EPOCH_SIZE_MARGIN, epoch_batches
+
+    rng = random.Random(0)
+    for _ in range(500):
+        n, full = rng.randint(1, 5), rng.randint(1, 300)
+        remaining, per_batch, val = rng.uniform(0, 900), rng.uniform(0.01, 2.0), rng.uniform(0, 60)
+        got = epoch_batches(n, remaining, per_batch, full, val)
+        if n == 1 or n * (full * per_batch + val) <= remaining:
+            assert got is None
+            continue
+        fits = [b for b in range(1, full + 1) if n * (b * per_batch + val) <= EPOCH_SIZE_MARGIN * remaining + 1e-9]
+        assert got == (max(fits) if fits else 1)
+    # the main job's shape: 188 batches and a 30 s validation; 800 s left fit 3 whole epochs at 0.6 s a
+    # batch (3 x 143 s); at 2.0 s a batch, 3 epochs of 105 batches (3 x 240 s = 0.9 x 800 s)
+    assert epoch_batches(3, 800.0, 0.6, 188, 30.0) is None
+    assert epoch_batches(3, 800.0, 2.0, 188, 30.0) == 105
+
+
 def test_geometric_schedule_plans_the_epochs_that_fit():
     """lr_schedule "geometric": lr at the first epoch, lr_decayed at the last planned one, the same
     factor between epochs; under a budget the plan is the epochs that fit, judged again each epoch."""
