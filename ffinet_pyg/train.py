@@ -82,27 +82,35 @@ def learning_rate(cfg: FFINetConfig, epoch: int) -> float:
     return cfg.lr if epoch < cfg.lr_decay_epoch else cfg.lr_decayed
 
 
-#: validation's cost per scene as a fraction of a training step's (forward only, no backward, no
-#: optimizer step), used to size epochs before the first validation has been timed. Measured on
-#: 2 cores (AMD EPYC, AVX2, 2026-12-17, CPU preset): 0.39 a scene; rounded up, so that a budget
-#: plan errs towards shorter epochs.
+#: validation's cost per scene as a fraction of a training step's (forward only: no backward, no
+#: optimizer step), used to size epochs before the first validation has been timed. Measured on 2
+#: cores (AMD EPYC, AVX2, 2026-12-17, CPU preset, 300 validation and 3,000 training scenes): 0.40;
+#: rounded up, so that a first plan errs towards shorter epochs.
 VAL_COST_RATIO = 0.5
-#: share of the per-epoch budget an epoch sized by :func:`epoch_batches` may fill: epochs vary by a
-#: few percent with the host's speed, and the last one must still fit
+#: share of the budget epochs sized by :func:`epoch_batches` may fill: the host's speed drifts
+#: by a few percent between epochs, and the last one must still fit
 EPOCH_SIZE_MARGIN = 0.9
 
 
-def epoch_batches(min_epochs: int, remaining: float, seconds_per_batch: float, full_batches: int,
+def epoch_batches(epochs: int, remaining: float, seconds_per_batch: float, full_batches: int,
                   val_seconds: float) -> Optional[int]:
-    """Batches an epoch may have so that ``min_epochs`` epochs, each with its validation
-    (``val_seconds``), fit in ``remaining`` seconds; ``None`` where full epochs of
-    ``full_batches`` fit. At least one batch an epoch, at most ``full_batches``."""
-    if min_epochs <= 1 or remaining <= 0 or seconds_per_batch <= 0:
+    """Batches an epoch may have so that ``epochs`` more epochs, each with its validation
+    (``val_seconds``), fit in ``remaining`` seconds; ``None`` where epochs of all ``full_batches``
+    fit. Sized to :data:`EPOCH_SIZE_MARGIN` of the time; at least one batch, at most ``full_batches``."""
+    if epochs < 1 or seconds_per_batch <= 0:
         return None
-    if min_epochs * (full_batches * seconds_per_batch + val_seconds) <= remaining:
+    if epochs * (full_batches * seconds_per_batch + val_seconds) <= remaining:
         return None
-    per_epoch = EPOCH_SIZE_MARGIN * remaining / min_epochs - val_seconds
+    per_epoch = EPOCH_SIZE_MARGIN * max(remaining, 0.0) / epochs - val_seconds
     return max(1, min(full_batches, int(per_epoch // seconds_per_batch)))
+
+
+def next_epoch_seconds(costs: List[Tuple[float, int, float]], batches: int) -> float:
+    """What an epoch of ``batches`` batches will take, judged by the epochs so far, ``costs`` of
+    ``(training seconds, batches, seconds besides training)`` each: the slowest batch rate times
+    ``batches``, plus the longest validation and checkpointing. With epochs all of one size this
+    is at least the longest epoch."""
+    return max(t / max(b, 1) for t, b, _ in costs) * batches + max(o for _, _, o in costs)
 
 
 def planned_epochs(cfg: FFINetConfig, epoch: int, time_limit: Optional[float], elapsed: float,
@@ -252,27 +260,27 @@ class Trainer:
             ds.attach_lane_anchors()           # walked once here, not in every step
 
     # ---------------------------------------------------------------- training
-    def _size_epochs(self, epoch_start: float, seconds: float, batches: int) -> None:
-        """``--min-epochs`` under ``--time-limit``: after the first ``batches`` steps of the first
-        epoch (``seconds`` of them), make every epoch a random subset of the training scenes, short
-        enough that ``min_epochs`` epochs and their validations fit what the budget left when this
-        epoch began (all processes take process 0's decision)."""
-        a = self.args
-        remaining = a.time_limit - (epoch_start - self.run_start)
-        per_batch = seconds / batches
-        n_val = len(self.val_set) if self.val_set is not None else 0
-        val_seconds = VAL_COST_RATIO * n_val * per_batch / self.cfg.batch_size
+    def _size_epochs(self, remaining: float, seconds_per_batch: float, val_seconds: float, epochs: int,
+                     done: int = 0) -> None:
+        """``--min-epochs`` under ``--time-limit``: where ``epochs`` more epochs of the current size
+        and their validations would not fit ``remaining`` seconds, make every epoch from now on that
+        many batches of a fresh shuffle (never fewer than ``done``, those the current epoch has
+        trained). Epochs only shrink; every process takes process 0's decision."""
         full = len(self.train_loader)
-        planned = epoch_batches(a.min_epochs, remaining, per_batch, full, val_seconds)
-        planned = int(self.dist.all_sum(torch.tensor((planned or 0) if self.dist.is_main else 0,
-                                                     device=self.device)).item())
+        planned = epoch_batches(epochs, remaining, seconds_per_batch, full, val_seconds)
+        if planned is not None:
+            planned = max(planned, done)
+        current = self.epoch_batches or full
+        shrink = planned is not None and planned < current and self.dist.is_main
+        planned = int(self.dist.all_sum(torch.tensor(planned if shrink else 0, device=self.device)).item())
         if planned:
             self.epoch_batches = planned
             if self.dist.is_main:
-                print(f"\ntime limit of {a.time_limit:.0f} s: {a.min_epochs} epochs of {full} batches would not fit "
-                      f"({per_batch:.2f} s a batch, {full * per_batch:.0f} s an epoch); each epoch is {planned} "
-                      f"batches of a fresh shuffle instead ({planned * self.cfg.batch_size * self.dist.world_size}"
-                      f" of the {len(self.train_set)} training scenes; --min-epochs {a.min_epochs})", flush=True)
+                a = self.args
+                print(f"\ntime limit of {a.time_limit:.0f} s: {epochs} more epoch(s) of {current} batches would not fit "
+                      f"({seconds_per_batch:.2f} s a batch, {remaining:.0f} s left); each epoch is {planned} batches "
+                      f"of a fresh shuffle from now on ({planned * self.cfg.batch_size * self.dist.world_size} of the "
+                      f"{len(self.train_set)} training scenes; --min-epochs {a.min_epochs})", flush=True)
 
     def _train_epoch(self, epoch: int, lr: float) -> Dict[str, float]:
         from tqdm import tqdm
@@ -285,9 +293,11 @@ class Trainer:
         totals = {k: 0.0 for k in LOSS_KEYS}
         batches, scenes, start = 0, 0, time.perf_counter()
         full = len(self.train_loader)
-        # --min-epochs: the first epoch of a run times its first few steps, then sizes every epoch
-        probe = (min(full, max(5, math.ceil(0.05 * full))) if self.args.min_epochs > 1 and self.args.time_limit
+        # --min-epochs: the first epoch of a run judges the plan every 5 % of its steps (at least
+        # 5) until it shrinks the epochs; later ones are judged before they start (run())
+        probe = (max(5, math.ceil(0.05 * full)) if self.args.min_epochs > 1 and self.args.time_limit
                  and self.epoch_batches is None and epoch == 0 else 0)
+        n_val = len(self.val_set) if self.val_set is not None else 0
         bar = tqdm(self.train_loader, desc=f"epoch {epoch + 1}/{self.cfg.epochs}", unit="batch",
                    total=min(full, self.epoch_batches or full),
                    disable=not self.dist.is_main or self.args.no_progress, dynamic_ncols=True)
@@ -320,14 +330,18 @@ class Trainer:
             if self.dist.is_main:
                 self._log_step(epoch, values, n)
                 bar.set_postfix(loss=f"{values['total']:.3f}", scenes_s=f"{scenes / (time.perf_counter() - start):.1f}")
-            if batches == probe:
-                self._size_epochs(start, time.perf_counter() - start, batches)
+            if probe and self.epoch_batches is None and batches % probe == 0 and batches < full:
+                per_batch = (time.perf_counter() - start) / batches
+                self._size_epochs(self.args.time_limit - (start - self.run_start), per_batch,
+                                  VAL_COST_RATIO * n_val * per_batch / self.cfg.batch_size, self.args.min_epochs,
+                                  done=batches)
                 if self.epoch_batches is not None:
                     bar.total = self.epoch_batches
         bar.close()
         elapsed = time.perf_counter() - start
         row = {f"train_{k}": v / max(1, batches) for k, v in totals.items()}
-        row.update(train_scenes=scenes, train_scenes_per_s=scenes / max(elapsed, 1e-9), train_seconds=elapsed)
+        row.update(train_scenes=scenes, train_batches=batches, train_scenes_per_s=scenes / max(elapsed, 1e-9),
+                   train_seconds=elapsed)
         return row
 
     def _log_step(self, epoch: int, values: Dict[str, float], scenes: int) -> None:
@@ -388,10 +402,19 @@ class Trainer:
         self._build_kept_graphs()
         stopped_early = False
         epoch_seconds: List[float] = []
+        costs: List[Tuple[float, int, float]] = []    # (training seconds, batches, the rest) an epoch
         budget_decayed = False
         for epoch in range(self.start_epoch, self.cfg.epochs):
             elapsed = time.perf_counter() - run_start
-            stop, last_fit = budget_plan(self.args.time_limit, elapsed, epoch_seconds)
+            if costs and self.args.time_limit and self.args.min_epochs > epoch:
+                # --min-epochs: the epochs still owed, at this session's slowest batch rate
+                _, _, rest = max(costs, key=lambda c: c[2])
+                self._size_epochs(self.args.time_limit - elapsed, max(t / max(b, 1) for t, b, _ in costs), rest,
+                                  self.args.min_epochs - epoch)
+            # judged by the epochs so far: the longest, or, where --min-epochs resized them, their batch rate
+            judge = ([next_epoch_seconds(costs, self.epoch_batches)] if self.epoch_batches is not None and costs
+                     else epoch_seconds)
+            stop, last_fit = budget_plan(self.args.time_limit, elapsed, judge)
             if self.dist.all_sum(torch.tensor(int(stop), device=self.device)).item():   # all ranks agree
                 stopped_early = True
                 if self.dist.is_main:
@@ -399,7 +422,7 @@ class Trainer:
                           f"stopping after epoch {epoch}")
                 break
             if self.cfg.lr_schedule == "geometric":
-                planned = planned_epochs(self.cfg, epoch, self.args.time_limit, elapsed, epoch_seconds)
+                planned = planned_epochs(self.cfg, epoch, self.args.time_limit, elapsed, judge)
                 planned = int(self.dist.all_sum(torch.tensor(planned, device=self.device)).item()) // self.dist.world_size
                 lr, last_fit = geometric_lr(self.cfg, epoch, planned), False
             else:
@@ -439,6 +462,7 @@ class Trainer:
                       + (" (best)" if improved else ""))
             self.dist.barrier()
             epoch_seconds.append(time.perf_counter() - epoch_start)
+            costs.append((row["train_seconds"], row["train_batches"], epoch_seconds[-1] - row["train_seconds"]))
         summary = {"out": str(self.out), "epochs": self.cfg.epochs, "steps": self.step,
                    "best_val_brier_minFDE_k6" if self.val_set is not None else "best_train_loss": self.best,
                    "last": self.history[-1] if self.history else {},

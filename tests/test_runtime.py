@@ -177,7 +177,7 @@ def test_budget_plan_stops_and_keeps_a_decayed_last_epoch():
 
 
 def test_epoch_batches_is_the_longest_epoch_that_lets_min_epochs_fit():
-    """--min-epochs: the batches an epoch may have are the most for which min_epochs epochs, each
+    """--min-epochs: the batches an epoch may have are the most for which the epochs still owed, each
     with its validation, fit the budget's margin (brute force over every count); None where whole
     epochs fit, at least one batch however tight the budget."""
     import random
@@ -187,9 +187,9 @@ def test_epoch_batches_is_the_longest_epoch_that_lets_min_epochs_fit():
     rng = random.Random(0)
     for _ in range(500):
         n, full = rng.randint(1, 5), rng.randint(1, 300)
-        remaining, per_batch, val = rng.uniform(0, 900), rng.uniform(0.01, 2.0), rng.uniform(0, 60)
+        remaining, per_batch, val = rng.uniform(-50, 900), rng.uniform(0.01, 2.0), rng.uniform(0, 60)
         got = epoch_batches(n, remaining, per_batch, full, val)
-        if n == 1 or n * (full * per_batch + val) <= remaining:
+        if n * (full * per_batch + val) <= remaining:
             assert got is None
             continue
         fits = [b for b in range(1, full + 1) if n * (b * per_batch + val) <= EPOCH_SIZE_MARGIN * remaining + 1e-9]
@@ -198,6 +198,17 @@ def test_epoch_batches_is_the_longest_epoch_that_lets_min_epochs_fit():
     # batch (3 x 143 s); at 2.0 s a batch, 3 epochs of 105 batches (3 x 240 s = 0.9 x 800 s)
     assert epoch_batches(3, 800.0, 0.6, 188, 30.0) is None
     assert epoch_batches(3, 800.0, 2.0, 188, 30.0) == 105
+    assert epoch_batches(0, 800.0, 2.0, 188, 30.0) is None
+
+
+def test_next_epoch_seconds_is_the_slowest_rate_at_the_new_size():
+    """The budget judges a resized epoch by the slowest batch rate so far and the longest
+    validation: an epoch cut short is not mistaken for the cost of the next, nor a long one."""
+    from ffinet_pyg.train import next_epoch_seconds
+
+    costs = [(150.4, 188, 8.0), (55.0, 100, 6.0)]       # 0.80 s a batch, then 0.55
+    assert next_epoch_seconds(costs, 100) == pytest.approx(0.8 * 100 + 8.0)
+    assert next_epoch_seconds(costs[:1], 188) == pytest.approx(158.4)   # one size: the longest epoch
 
 
 def test_geometric_schedule_plans_the_epochs_that_fit():
