@@ -11,8 +11,6 @@ Rankings (each agent's K trajectories stay as they are; only the choice of the f
   mixture (``modules/predictor.py``: :func:`rank_min_risk`, the package's default);
 * ``nearest_initial``: the mode whose endpoint is nearest the endpoint of the model's initial
   prediction :math:`\\hat{\\mathbf{p}}^c_i` (future feedback's single trajectory, trained by regression);
-* ``predicted_error`` (a checkpoint trained with ``error_weight > 0`` only): the mode of least
-  endpoint error as its error head predicts it (``modules/predictor.py``, :func:`rank_predicted_error`);
 
 and, not a ranking, ``initial``: the initial prediction itself, and ``oracle``: the best mode.
 Groups: every agent with a full 6 s future, then ``top_mode.py``'s groups (focal, scored, moving
@@ -33,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine, print_table, write_json  # noqa: E402
 from top_mode import groups  # noqa: E402
 
-CHOICES = ("probability", "min_risk", "nearest_initial", "predicted_error", "initial", "oracle")
+CHOICES = ("probability", "min_risk", "nearest_initial", "initial", "oracle")
 
 
 @torch.no_grad()
@@ -41,7 +39,6 @@ def study(model, loader) -> Dict[str, Dict[str, float]]:
     from ffinet_pyg.modules.predictor import rank_min_risk
 
     sums: Dict[str, Dict[str, float]] = {}
-    has_error = False
     for batch in loader:
         out = model(batch).float()
         if out.init_traj is None:
@@ -55,19 +52,14 @@ def study(model, loader) -> Dict[str, Dict[str, float]]:
                 "min_risk": rank_min_risk(out.traj, out.logits).argmax(-1),
                 "nearest_initial": (end - out.init_traj[:, None, -1]).norm(dim=-1).argmin(-1),
                 "oracle": fde.argmin(-1)}
-        has_error = out.error is not None
-        if has_error:
-            pick["predicted_error"] = out.error.argmin(-1)
         err = {k: fde[rows, v] for k, v in pick.items()}
         err["initial"] = (out.init_traj[:, -1] - a.y[:, -1]).norm(dim=-1)
         for g, m in masks.items():
             s = sums.setdefault(g, {"agents": 0, **{c: 0.0 for c in CHOICES}})
             s["agents"] += int(m.sum())
             for c in CHOICES:
-                if c in err:
-                    s[c] += float(err[c][m].sum())
-    have = [c for c in CHOICES if c != "predicted_error" or has_error]
-    return {g: {"agents": s["agents"], **{c: s[c] / max(s["agents"], 1) for c in have}} for g, s in sums.items()}
+                s[c] += float(err[c][m].sum())
+    return {g: {"agents": s["agents"], **{c: s[c] / max(s["agents"], 1) for c in CHOICES}} for g, s in sums.items()}
 
 
 def main(argv=None) -> int:
@@ -91,9 +83,8 @@ def main(argv=None) -> int:
             ds = AV2Dataset(root, split, config=cfg, workers=1, progress=False)
             res = study(model, DataLoader(ds, batch_size=16))
             results.setdefault(ckpt, {})[spec] = res
-            shown = [c for c in CHOICES if c in next(iter(res.values()))]
             print_table(f"{ckpt} on {spec}: endpoint error (m) of the mode shown at K = 1",
-                        ["group", "agents", *shown], [[g, r["agents"], *(r[c] for c in shown)] for g, r in res.items()])
+                        ["group", "agents", *CHOICES], [[g, r["agents"], *(r[c] for c in CHOICES)] for g, r in res.items()])
     if args.out:
         write_json(args.out, {"machine": machine(), "results": results})
     return 0

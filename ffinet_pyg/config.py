@@ -203,12 +203,6 @@ class FFINetConfig:
     #: ``modules/predictor.py``). A decoding choice: evaluate / predict / visualize take
     #: ``--mode-ranking`` for any checkpoint.
     mode_ranking: str = "min_risk"
-    #: weight of :math:`\mathcal{L}_{err}`, the smooth-L1 of a per-mode *error head* against each
-    #: mode's endpoint error (paper: none, 0). With a weight > 0 the predictor also predicts, for
-    #: every mode, how far its endpoint will end from the truth, from the score head's inputs
-    #: taken without gradient, so the rest of the model trains exactly as it would without it;
-    #: ``mode_ranking = "predicted_error"`` then shows the mode of least predicted error first.
-    error_weight: float = 0.0
 
     # --- training (paper IV-A, LaneGCN's schedule)
     epochs: int = 40
@@ -256,14 +250,11 @@ class FFINetConfig:
         need(self.norm in ("layer", "group", "batch"), f"norm must be layer, group or batch, got {self.norm!r}")
         need(self.mode_ranking in MODE_RANKINGS,
              f"mode_ranking must be one of {MODE_RANKINGS}, got {self.mode_ranking!r}")
-        need(self.mode_ranking != "predicted_error" or self.error_weight > 0,
-             "mode_ranking 'predicted_error' needs the error head: this model has none (error_weight 0); "
-             "use 'min_risk' or 'probability'")
         need(self.cls_loss in CLS_LOSSES, f"cls_loss must be one of {CLS_LOSSES}, got {self.cls_loss!r}")
         for name in ("position_scale", "rel_pos_scale", "endpoint_scale", "lane_neighbor_max_dist",
                      "cls_temperature", "radius_a2l", "radius_l2a", "radius_a2a", "lr"):
             need(getattr(self, name) > 0, f"{name} must be a positive number, got {getattr(self, name)!r}")
-        for name in ("joint_weight", "error_weight", "endpoint_weight", "cls_weight", "init_weight", "cls_margin", "cls_threshold",
+        for name in ("joint_weight", "endpoint_weight", "cls_weight", "init_weight", "cls_margin", "cls_threshold",
                      "cls_ignore", "lr_decayed", "heading_min_step", "turn_threshold", "lane_neighbor_max_angle"):
             need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)!r}")
         need(len(self.actor_channels) > 0 and all(c >= 1 for c in self.actor_channels),
@@ -360,7 +351,7 @@ SCENE_FIELDS: Tuple[str, ...] = (
 CACHE_FORMAT = 2
 
 CLS_LOSSES = ("max_margin", "cross_entropy", "soft_cross_entropy")
-MODE_RANKINGS = ("probability", "min_risk", "predicted_error")
+MODE_RANKINGS = ("probability", "min_risk")
 TRAJECTORY_ANCHORS = ("none", "constant_velocity", "lane_paths")
 #: Fields that change only how a trained model's output is decoded, not its weights: a
 #: checkpoint may be run with other values of these (``--mode-ranking``).

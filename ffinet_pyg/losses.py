@@ -24,10 +24,6 @@ r"""The training loss (paper Sec. III-E, IV-A).
   scene's loss agents is lowest (winner takes all over *worlds*), which aligns mode :math:`k`
   across the agents of a scene for the multi-agent metrics.
 
-* optional (``error_weight`` :math:`\delta > 0`): :math:`+\,\delta\mathcal{L}_{err}`, the smooth-L1 of
-  the error head's :math:`\hat{e}^k_i` against every mode's endpoint distance at the last valid step
-  (mean over agents and modes); its inputs carry no gradient, so it trains the error head alone.
-
 Only agents whose ``loss_mask`` is set count; invalid future steps are masked out.
 """
 
@@ -53,7 +49,7 @@ def max_margin_pairs(end_dist: Tensor, threshold: float, ignore: float) -> Tenso
 
 
 class FFINetLoss(nn.Module):
-    """``loss(out, batch)`` -> ``{"total", "reg", "end", "cls", "init", "joint", "error", "num_agents"}``.
+    """``loss(out, batch)`` -> ``{"total", "reg", "end", "cls", "init", "joint", "num_agents"}``.
 
     :meth:`partial` returns the sums and the counts they are divided by, so that a
     distributed run can divide by counts summed over every process and get exactly the
@@ -75,7 +71,7 @@ class FFINetLoss(nn.Module):
         y, mask = agent.y[keep], agent.y_mask[keep]                     # [M, T_p, 2], [M, T_p]
         traj, logits = out.traj[keep], out.logits[keep]                 # [M, K, T_p, 2], [M, K]
         zero = out.traj.sum() * 0.0
-        sums = {"reg": zero, "end": zero, "cls": zero, "init": zero, "joint": zero, "error": zero}
+        sums = {"reg": zero, "end": zero, "cls": zero, "init": zero, "joint": zero}
         counts = {"steps": zero.detach(), "agents": zero.detach(), "pairs": zero.detach()}
         if y.size(0) == 0:
             return {**sums, **counts}
@@ -111,8 +107,6 @@ class FFINetLoss(nn.Module):
             world = scatter(end_dist.detach(), scene_of, 0, dim_size=scenes.numel(), reduce="mean")   # [B', K]
             joint_traj = traj[rows, world.argmin(1)[scene_of]]
             sums["joint"] = (F.smooth_l1_loss(joint_traj, y, reduction="none") * m).sum()
-        if cfg.error_weight > 0 and out.error is not None:
-            sums["error"] = F.smooth_l1_loss(out.error[keep], end_dist.detach(), reduction="sum") / end_dist.size(1)
         counts = {"steps": mask.sum().to(y.dtype), "agents": torch.tensor(float(y.size(0)), device=y.device),
                   "pairs": num_cls}
         return {**sums, **counts}
@@ -124,10 +118,9 @@ class FFINetLoss(nn.Module):
         reg, init = part["reg"] / c["steps"], part["init"] / c["steps"]
         end, cls = part["end"] / c["agents"], part["cls"] / c["pairs"]
         joint = part["joint"] / c["steps"]
-        error = part["error"] / c["agents"]
         total = (reg + cfg.endpoint_weight * end + cfg.cls_weight * cls + cfg.init_weight * init
-                 + cfg.joint_weight * joint + cfg.error_weight * error)
-        return {"total": total, "reg": reg, "end": end, "cls": cls, "init": init, "joint": joint, "error": error,
+                 + cfg.joint_weight * joint)
+        return {"total": total, "reg": reg, "end": end, "cls": cls, "init": init, "joint": joint,
                 "num_agents": int(part["agents"].item())}
 
     def forward(self, out: FFINetOutput, data) -> Dict[str, Tensor]:

@@ -33,8 +33,7 @@ from .modules.current_fusion import CurrentFusion
 from .modules.encoders import LaneVectorEncoder, TrajectoryEncoder
 from .modules.future_feedback import FutureFeedback
 from .modules.interaction import GlobalFusion, ObservationInteraction
-from .modules.predictor import (MultiModalPredictor, constant_velocity_anchor, lane_path_anchor, rank_min_risk,
-                                rank_predicted_error)
+from .modules.predictor import MultiModalPredictor, constant_velocity_anchor, lane_path_anchor, rank_min_risk
 from .nn.lane_gcn import LaneAdjacency, LaneGCNConv, lane_edge_attr
 from .nn.mlp import MLP1
 
@@ -50,13 +49,11 @@ class FFINetOutput:
     traj: Tensor                  # [N, K, T_p, 2]
     logits: Tensor                # [N, K] mode scores
     init_traj: Optional[Tensor]   # [N, T_p, 2] initial prediction (None without future feedback)
-    error: Optional[Tensor] = None  # [N, K] predicted endpoint errors (None without the error head)
 
     def float(self) -> "FFINetOutput":
         """The same output in float32 (what losses and metrics take after a mixed-precision forward)."""
         init = self.init_traj.float() if self.init_traj is not None else None
-        error = self.error.float() if self.error is not None else None
-        return FFINetOutput(self.traj.float(), self.logits.float(), init, error)
+        return FFINetOutput(self.traj.float(), self.logits.float(), init)
 
     @property
     def prob(self) -> Tensor:
@@ -110,7 +107,7 @@ class FFINet(nn.Module):
                                               lane_edge_dim=lane_edge_dim, **block)
         self.predictor = MultiModalPredictor(h, cfg.num_modes, cfg.num_future_steps, norm, cfg.endpoint_scale,
                                              cfg.predictor_input_norm, cfg.control_points,
-                                             cfg.score_mode_embedding, error_head=cfg.error_weight > 0)
+                                             cfg.score_mode_embedding)
 
     def forward(self, data) -> FFINetOutput:
         cfg = self.config
@@ -157,19 +154,16 @@ class FFINet(nn.Module):
         g_agent = f_agent
         if cfg.use_global_fusion:
             g_agent, _ = self.global_fusion(f_agent, o_lane, data, **lane_graph)      # g_i
-        traj, logits, error = self.predictor(g_agent, anchor)
-        return FFINetOutput(traj, logits, init, error)
+        traj, logits = self.predictor(g_agent, anchor)
+        return FFINetOutput(traj, logits, init)
 
     def decode(self, out: FFINetOutput) -> FFINetOutput:
         """The forecast to report: ``out`` with its scores ranked by ``config.mode_ranking``
         (a decoding choice, outside ``forward``, so that a loss never sees ranked scores). With
-        ``"min_risk"`` two scores of each agent swap (:func:`~ffinet_pyg.modules.predictor.rank_min_risk`;
-        ``"predicted_error"``: :func:`~ffinet_pyg.modules.predictor.rank_predicted_error`);
+        ``"min_risk"`` two scores of each agent swap (:func:`~ffinet_pyg.modules.predictor.rank_min_risk`);
         the trajectories and each agent's set of probabilities stay as they are."""
         if self.config.mode_ranking == "min_risk":
-            return FFINetOutput(out.traj, rank_min_risk(out.traj, out.logits), out.init_traj, out.error)
-        if self.config.mode_ranking == "predicted_error":
-            return FFINetOutput(out.traj, rank_predicted_error(out.error, out.logits), out.init_traj, out.error)
+            return FFINetOutput(out.traj, rank_min_risk(out.traj, out.logits), out.init_traj)
         return out
 
     def num_parameters(self) -> int:

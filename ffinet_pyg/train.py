@@ -48,7 +48,7 @@ from .runtime import (Distributed, Precision, UserError, check_output_dir, confi
                       keep_freed_memory, keep_graphs_in_memory, loader_workers, make_loader, maybe_compile,
                       open_split, pick_device)
 
-LOSS_KEYS = ("total", "reg", "end", "cls", "init", "joint", "error")
+LOSS_KEYS = ("total", "reg", "end", "cls", "init", "joint")
 #: the validation metric that picks ``best.pt``: the paper's headline metric.
 SELECT_METRIC = "val_brier_minFDE_k6"
 

@@ -324,56 +324,6 @@ def test_forward_never_ranks_decode_does(real_graph):
     assert FFINetConfig.paper_faithful().mode_ranking == "probability"
 
 
-def test_error_head_is_a_probe_the_rest_trains_as_without_it(real_graph):
-    """error_weight > 0 adds a head that predicts each mode's endpoint error: the model starts with
-    every other weight of the model without it, an Adam step leaves those weights exactly as the
-    step without it does (its inputs carry no gradient), its loss term is the smooth-L1 of its
-    predictions against every mode's endpoint distance (computed here by hand), and
-    mode_ranking "predicted_error" shows the mode of least predicted error first."""
-    import torch.nn.functional as F
-
-    from ffinet_pyg.config import ConfigError
-    from ffinet_pyg.train import make_optimizer
-
-    batch = batch_of([real_graph])
-    with_cfg = dataclasses.replace(SMALL, error_weight=0.5)
-    models = {}
-    for name, cfg in (("plain", SMALL), ("error", with_cfg)):
-        torch.manual_seed(0)
-        model = FFINet(cfg)
-        opt = make_optimizer(model, cfg)
-        terms = FFINetLoss(cfg)(model(batch), batch)
-        opt.zero_grad()
-        terms["total"].backward()
-        opt.step()
-        models[name] = (model, terms)
-    plain, with_err = models["plain"][0].state_dict(), models["error"][0].state_dict()
-    assert set(with_err) - set(plain) == {k for k in with_err if k.startswith("predictor.error.")} != set()
-    for k, v in plain.items():
-        assert torch.equal(v, with_err[k]), k
-    terms = models["error"][1]
-    torch.testing.assert_close(terms["total"], models["plain"][1]["total"] + 0.5 * terms["error"])
-
-    model = models["error"][0]
-    with torch.no_grad():
-        out = model(batch)
-    a = batch["agent"]
-    keep = a.loss_mask & a.y_mask.any(1)
-    last = torch.where(a.y_mask[keep], torch.arange(a.y_mask.size(1)), -1).max(1).values
-    rows = torch.arange(int(keep.sum()))
-    dist = (out.traj[keep][rows, :, last] - a.y[keep][rows, last][:, None]).norm(dim=-1)      # [M, K]
-    expected = F.smooth_l1_loss(out.error[keep], dist, reduction="mean")
-    torch.testing.assert_close(FFINetLoss(with_cfg)(out, batch)["error"], expected)
-    assert (out.error >= 0).all()
-
-    model.config = dataclasses.replace(with_cfg, mode_ranking="predicted_error")
-    ranked = model.decode(out)
-    assert torch.equal(ranked.logits.argmax(-1), out.error.argmin(-1))
-    torch.testing.assert_close(ranked.logits.sort(-1).values, out.logits.sort(-1).values)
-    with pytest.raises(ConfigError, match="predicted_error"):
-        dataclasses.replace(SMALL, mode_ranking="predicted_error")
-
-
 @pytest.mark.parametrize("parts", [(True, True, True), (True, False, False), (True, True, False)])
 def test_future_feedback_counts_o_once(real_graph, parts):
     """Blocks whose interaction terms are zero leave ``f_i = o_i``: with residual blocks (which carry
@@ -496,12 +446,12 @@ def test_score_mode_embedding_starts_as_the_shared_head_and_tells_modes_apart():
     assert missing == ["mode_embedding"] and not unexpected
     g = torch.randn(5, 16)
     anchor = torch.randn(5, 4, 30, 2).cumsum(2)
-    t0, s0, _ = plain(g, anchor)
-    t1, s1, _ = with_m(g, anchor)
+    t0, s0 = plain(g, anchor)
+    t1, s1 = with_m(g, anchor)
     assert torch.equal(t0, t1) and torch.equal(s0, s1)
     with torch.no_grad():
         with_m.mode_embedding.copy_(torch.randn(4, 16))
-    t2, s2, _ = with_m(g, anchor)
+    t2, s2 = with_m(g, anchor)
     assert torch.equal(t0, t2)                                  # the trajectories do not see m_k
     end = plain.endpoint(t0[:, :, -1] / plain.endpoint_scale) + with_m.mode_embedding
     ref = plain.score(torch.cat([end, g[:, None].expand(-1, 4, -1)], -1)).squeeze(-1)

@@ -78,17 +78,6 @@ by swapping the scores of :math:`k^\star_i` and of the argmax; every trajectory 
 probabilities stay as they are. The most probable mode is the one most often *best*, while the
 K = 1 metrics score the error of the one mode shown; :math:`k^\star` minimises that error's
 expectation under the model's own mixture.
-
-With ``error_head`` (config ``error_weight > 0``) a third head predicts every mode's endpoint error,
-
-.. math::
-    \hat{e}^k_i = \operatorname{softplus}\big(\operatorname{MLP}^3([\operatorname{MLP}^4(\hat{\mathbf{p}}^{k,T_p}_i),
-    \mathbf{g}_i])\big) \approx \lVert \hat{\mathbf{p}}^{k,T_p}_i - \mathbf{p}^{T_p}_i \rVert,
-
-on the score head's inputs without their gradient (a probe: the rest of the model trains as it
-would without it), trained by :math:`\mathcal{L}_{err}` (``losses.py``) against all K modes'
-errors, six targets an agent where the scores get one index. :func:`rank_predicted_error` shows
-:math:`\arg\min_k \hat{e}^k_i` first, by the same swap.
 """
 
 from __future__ import annotations
@@ -124,20 +113,6 @@ def lane_path_anchor(data, num_future_steps: int, num_modes: int, lane_dilations
     return modes.float()
 
 
-def swap_to_top(logits: Tensor, best: Tensor) -> Tensor:
-    """Scores ``[N, K]`` with each agent's argmax score and that of mode ``best [N]`` swapped."""
-    best = best.view(-1, 1)
-    top = logits.argmax(-1, keepdim=True)
-    out = logits.scatter(1, best, logits.gather(1, top))
-    return out.scatter(1, top, logits.gather(1, best))
-
-
-def rank_predicted_error(error: Tensor, logits: Tensor) -> Tensor:
-    """Scores ``[N, K]`` with the top score on the mode of least predicted endpoint error
-    (``error [N, K]``, the error head's)."""
-    return swap_to_top(logits, error.argmin(-1))
-
-
 def rank_min_risk(traj: Tensor, logits: Tensor) -> Tensor:
     r"""Scores ``[N, K]`` with those of the argmax mode and of :math:`k^\star` (least expected
     endpoint distance to the mixture, module docstring) swapped; ``traj [N, K, T_p, 2]``.
@@ -145,16 +120,18 @@ def rank_min_risk(traj: Tensor, logits: Tensor) -> Tensor:
     prob = torch.softmax(logits.float(), -1)
     end = traj[:, :, -1].float()                                             # [N, K, 2]
     risk = (torch.cdist(end, end) * prob.unsqueeze(1)).sum(-1)               # [N, K]: E_j ||p_k - p_j||
-    return swap_to_top(logits, risk.argmin(-1))
+    best = risk.argmin(-1, keepdim=True)
+    top = logits.argmax(-1, keepdim=True)
+    out = logits.scatter(1, best, logits.gather(1, top))
+    return out.scatter(1, top, logits.gather(1, best))
 
 
 class MultiModalPredictor(nn.Module):
-    """Returns ``(trajectories [N, K, T_p, 2], score logits [N, K], predicted endpoint errors [N, K]
-    or None without the error head)``."""
+    """Returns ``(trajectories [N, K, T_p, 2], score logits [N, K])``."""
 
     def __init__(self, hidden: int, num_modes: int, num_future_steps: int, norm: str = "layer",
                  endpoint_scale: float = 1.0, input_norm: bool = False, trajectory_points: int = 0,
-                 mode_embedding: bool = False, error_head: bool = False) -> None:
+                 mode_embedding: bool = False) -> None:
         super().__init__()
         self.input_norm = make_norm(norm, hidden) if input_norm else None
         self.num_modes = num_modes
@@ -167,10 +144,8 @@ class MultiModalPredictor(nn.Module):
         self.score = MLP3(2 * hidden, hidden, 1, norm)
         # m_k: zero at the start, so an untrained head scores as the paper's does
         self.mode_embedding = nn.Parameter(torch.zeros(num_modes, hidden)) if mode_embedding else None
-        # built last: a model with it starts with every other weight of the model without it
-        self.error = MLP3(2 * hidden, hidden, 1, norm) if error_head else None
 
-    def forward(self, g: Tensor, anchor: Optional[Tensor] = None) -> Tuple[Tensor, Tensor, Optional[Tensor]]:
+    def forward(self, g: Tensor, anchor: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
         """``anchor`` (optional): a rollout every mode is a residual on, ``[N, T_p, 2]``, or one
         per mode, ``[N, K, T_p, 2]``."""
         if self.input_norm is not None:
@@ -185,9 +160,5 @@ class MultiModalPredictor(nn.Module):
         end = self.endpoint((traj[:, :, -1].detach() / self.endpoint_scale).to(g.dtype))   # [N, K, H]
         if self.mode_embedding is not None:
             end = end + self.mode_embedding.to(end.dtype)                                  # + m_k
-        inputs = torch.cat([end, g.unsqueeze(1).expand(-1, self.num_modes, -1)], -1)
-        score = self.score(inputs).squeeze(-1)
-        error = None
-        if self.error is not None:                                 # a probe: no gradient into its inputs
-            error = nn.functional.softplus(self.error(inputs.detach()).squeeze(-1).float())
-        return traj, score, error
+        score = self.score(torch.cat([end, g.unsqueeze(1).expand(-1, self.num_modes, -1)], -1)).squeeze(-1)
+        return traj, score
