@@ -105,12 +105,18 @@ def epoch_batches(epochs: int, remaining: float, seconds_per_batch: float, full_
     return max(1, min(full_batches, int(per_epoch // seconds_per_batch)))
 
 
+def slowest_costs(costs: List[Tuple[float, int, float]]) -> Tuple[float, float]:
+    """``(seconds a batch, seconds besides training)`` at their worst over the epochs so far,
+    ``costs`` of ``(training seconds, batches, seconds besides training)`` each."""
+    return max(t / max(b, 1) for t, b, _ in costs), max(o for _, _, o in costs)
+
+
 def next_epoch_seconds(costs: List[Tuple[float, int, float]], batches: int) -> float:
-    """What an epoch of ``batches`` batches will take, judged by the epochs so far, ``costs`` of
-    ``(training seconds, batches, seconds besides training)`` each: the slowest batch rate times
-    ``batches``, plus the longest validation and checkpointing. With epochs all of one size this
-    is at least the longest epoch."""
-    return max(t / max(b, 1) for t, b, _ in costs) * batches + max(o for _, _, o in costs)
+    """What an epoch of ``batches`` batches will take, judged by the epochs so far
+    (:func:`slowest_costs`): the slowest batch rate times ``batches``, plus the longest validation
+    and checkpointing. With epochs all of one size this is at least the longest epoch."""
+    per_batch, rest = slowest_costs(costs)
+    return per_batch * batches + rest
 
 
 def planned_epochs(cfg: FFINetConfig, epoch: int, time_limit: Optional[float], elapsed: float,
@@ -302,8 +308,6 @@ class Trainer:
                    total=min(full, self.epoch_batches or full),
                    disable=not self.dist.is_main or self.args.no_progress, dynamic_ncols=True)
         for batch in bar:
-            if self.epoch_batches is not None and batches >= self.epoch_batches:
-                break                     # every process stops at the same batch: the count is shared
             batch = batch.to(self.device, non_blocking=True)
             with self.precision.autocast():
                 out = self.net(batch)
@@ -337,6 +341,8 @@ class Trainer:
                                   done=batches)
                 if self.epoch_batches is not None:
                     bar.total = self.epoch_batches
+            if self.epoch_batches is not None and batches >= self.epoch_batches:
+                break                     # every process stops at the same batch: the count is shared
         bar.close()
         elapsed = time.perf_counter() - start
         row = {f"train_{k}": v / max(1, batches) for k, v in totals.items()}
@@ -401,19 +407,17 @@ class Trainer:
         run_start = self.run_start = time.perf_counter()
         self._build_kept_graphs()
         stopped_early = False
-        epoch_seconds: List[float] = []
         costs: List[Tuple[float, int, float]] = []    # (training seconds, batches, the rest) an epoch
         budget_decayed = False
         for epoch in range(self.start_epoch, self.cfg.epochs):
             elapsed = time.perf_counter() - run_start
             if costs and self.args.time_limit and self.args.min_epochs > epoch:
                 # --min-epochs: the epochs still owed, at this session's slowest batch rate
-                _, _, rest = max(costs, key=lambda c: c[2])
-                self._size_epochs(self.args.time_limit - elapsed, max(t / max(b, 1) for t, b, _ in costs), rest,
-                                  self.args.min_epochs - epoch)
+                per_batch, rest = slowest_costs(costs)
+                self._size_epochs(self.args.time_limit - elapsed, per_batch, rest, self.args.min_epochs - epoch)
             # judged by the epochs so far: the longest, or, where --min-epochs resized them, their batch rate
             judge = ([next_epoch_seconds(costs, self.epoch_batches)] if self.epoch_batches is not None and costs
-                     else epoch_seconds)
+                     else [t + o for t, _, o in costs])
             stop, last_fit = budget_plan(self.args.time_limit, elapsed, judge)
             if self.dist.all_sum(torch.tensor(int(stop), device=self.device)).item():   # all ranks agree
                 stopped_early = True
@@ -461,8 +465,8 @@ class Trainer:
                 print(f"epoch {epoch + 1}: " + ", ".join(f"{k} {v:.3f}" for k, v in shown.items())
                       + (" (best)" if improved else ""))
             self.dist.barrier()
-            epoch_seconds.append(time.perf_counter() - epoch_start)
-            costs.append((row["train_seconds"], row["train_batches"], epoch_seconds[-1] - row["train_seconds"]))
+            costs.append((row["train_seconds"], row["train_batches"],
+                          time.perf_counter() - epoch_start - row["train_seconds"]))
         summary = {"out": str(self.out), "epochs": self.cfg.epochs, "steps": self.step,
                    "best_val_brier_minFDE_k6" if self.val_set is not None else "best_train_loss": self.best,
                    "last": self.history[-1] if self.history else {},
