@@ -163,6 +163,14 @@ class FFINetConfig:
     trajectory_anchor: str = "lane_paths"
     #: observed step vectors (0.1 s each) averaged into the anchor's velocity
     anchor_window: int = 10
+    #: every trajectory leaves the current position at the agent's current velocity: the anchor
+    #: blends from the rollout of the last observed step vector into its own path over this many
+    #: future steps (a smoothstep weight; ``modules/predictor.py``, :func:`kinematic_start`), and with
+    #: B-spline trajectories every residual on it starts at rest (u_1 = 0,
+    #: ``nn/trajectory_basis.py``). 0: off (paper: no anchor at all). Without an anchor
+    #: (``trajectory_anchor = "none"``) there is nothing to blend and it does nothing
+    #: (:attr:`kinematic_steps`).
+    kinematic_start: int = 10
 
     # --- ablation switches (Tables V-VIII); a part switched off has no parameters
     #: current fusion: "nearest" (paper), "neighbors" or "none" (Table VII).
@@ -233,6 +241,7 @@ class FFINetConfig:
              f"trajectory_points must be 0 (step vectors) or at least 3, got {self.trajectory_points}")
         need(self.trajectory_anchor in TRAJECTORY_ANCHORS,
              f"trajectory_anchor must be one of {TRAJECTORY_ANCHORS}, got {self.trajectory_anchor!r}")
+        need(self.kinematic_start >= 0, f"kinematic_start must be >= 0 (future steps; 0: off), got {self.kinematic_start}")
         if self.trajectory_anchor == "lane_paths":
             need(self.num_modes <= 6, f"trajectory_anchor 'lane_paths' gives at most 6 modes, got num_modes "
                  f"{self.num_modes} (for more modes set trajectory_anchor to 'none' or 'constant_velocity')")
@@ -268,6 +277,11 @@ class FFINetConfig:
     def use_future_feedback(self) -> bool:
         """The future feedback module exists when any of its interactions is on."""
         return self.use_feedback or self.use_future_interaction or self.use_feedforward
+
+    @property
+    def kinematic_steps(self) -> int:
+        """The blend the model applies: ``kinematic_start`` where trajectories have an anchor, else 0."""
+        return self.kinematic_start if self.trajectory_anchor != "none" else 0
 
     @property
     def control_points(self) -> int:
@@ -365,6 +379,7 @@ PAPER_FAITHFUL: Dict[str, Any] = dict(
     predictor_input_norm=False,
     lane_relative=False, use_object_type=False, cls_loss="max_margin", joint_weight=0.0,
     mode_ranking="probability", heading_window=1, trajectory_points=0, trajectory_anchor="none",
+    kinematic_start=0,
 )
 
 #: What a checkpoint written before these fields existed was trained with.

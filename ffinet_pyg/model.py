@@ -33,7 +33,8 @@ from .modules.current_fusion import CurrentFusion
 from .modules.encoders import LaneVectorEncoder, TrajectoryEncoder
 from .modules.future_feedback import FutureFeedback
 from .modules.interaction import GlobalFusion, ObservationInteraction
-from .modules.predictor import MultiModalPredictor, constant_velocity_anchor, lane_path_anchor, rank_min_risk
+from .modules.predictor import (MultiModalPredictor, constant_velocity_anchor, kinematic_start, lane_path_anchor,
+                                rank_min_risk)
 from .nn.lane_gcn import LaneAdjacency, LaneGCNConv, lane_edge_attr
 from .nn.mlp import MLP1
 
@@ -101,13 +102,14 @@ class FFINet(nn.Module):
             self.future_feedback = FutureFeedback(h, cfg.num_future_steps, cfg.use_feedback,
                                                   cfg.use_future_interaction, cfg.use_feedforward, rel, norm,
                                                   actor_channels=cfg.actor_channels,
-                                                  trajectory_points=cfg.control_points, **block)
+                                                  trajectory_points=cfg.control_points,
+                                                  rest_start=cfg.kinematic_steps > 0, **block)
         if cfg.use_global_fusion:
             self.global_fusion = GlobalFusion(h, cfg.num_lane_relations, cfg.l2l_layers, rel, norm,
                                               lane_edge_dim=lane_edge_dim, **block)
         self.predictor = MultiModalPredictor(h, cfg.num_modes, cfg.num_future_steps, norm, cfg.endpoint_scale,
                                              cfg.predictor_input_norm, cfg.control_points,
-                                             cfg.score_mode_embedding)
+                                             cfg.score_mode_embedding, rest_start=cfg.kinematic_steps > 0)
 
     def forward(self, data) -> FFINetOutput:
         cfg = self.config
@@ -138,11 +140,15 @@ class FFINet(nn.Module):
         if cfg.trajectory_anchor == "constant_velocity":
             anchor = init_anchor = constant_velocity_anchor(agent.x, agent.x_mask, cfg.num_future_steps,
                                                             cfg.anchor_window)
+            if cfg.kinematic_steps:
+                anchor = init_anchor = kinematic_start(anchor, agent.x, agent.x_mask, cfg.kinematic_steps)
         elif cfg.trajectory_anchor == "lane_paths":
             anchor = agent.lane_anchor if "lane_anchor" in agent else None            # kept graphs'
             if anchor is None or tuple(anchor.shape[1:]) != (cfg.num_modes, cfg.num_future_steps, 2):
                 anchor = lane_path_anchor(data, cfg.num_future_steps, cfg.num_modes, cfg.lane_dilations,
                                           cfg.anchor_window)                           # a^k_i
+            if cfg.kinematic_steps:
+                anchor = kinematic_start(anchor, agent.x, agent.x_mask, cfg.kinematic_steps)
             if self.predictor.basis is not None:
                 # the B-spline nearest each lane path: every trajectory stays in the basis' span
                 anchor = self.predictor.basis.project(anchor)

@@ -53,7 +53,8 @@ def test_model_with_zero_residual_heads_forecasts_the_anchor(sample_dir, points)
 
     assert PAPER_FAITHFUL["trajectory_anchor"] == "none"
     cfg = FFINetConfig(hidden=16, actor_channels=(8, 16, 16), lane_encoder_layers=1, l2l_layers=1,
-                       trajectory_points=points, trajectory_anchor="constant_velocity", anchor_window=5)
+                       trajectory_points=points, trajectory_anchor="constant_velocity", anchor_window=5,
+                       kinematic_start=0)
     data = process_scene(sample_dir, cfg)
     torch.manual_seed(0)
     model = FFINet(cfg)
@@ -122,7 +123,8 @@ def test_model_with_zero_residual_heads_forecasts_the_lane_paths(sample_dir, poi
     from ffinet_pyg.modules.predictor import lane_path_anchor
 
     cfg = FFINetConfig(hidden=16, actor_channels=(8, 16, 16), lane_encoder_layers=1, l2l_layers=1,
-                       trajectory_points=points, trajectory_anchor="lane_paths", anchor_window=5)
+                       trajectory_points=points, trajectory_anchor="lane_paths", anchor_window=5,
+                       kinematic_start=0)
     data = process_scene(sample_dir, cfg)
     torch.manual_seed(0)
     model = FFINet(cfg)

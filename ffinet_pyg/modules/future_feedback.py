@@ -43,12 +43,13 @@ class FutureFeedback(nn.Module):
     def __init__(self, hidden: int, num_future_steps: int, feedback: bool = True, future: bool = True,
                  feedforward: bool = True, relative: bool = True, norm: str = "layer", residual: bool = False,
                  pos_scale: float = 1.0, actor_channels: Sequence[int] = ACTOR_CHANNELS,
-                 trajectory_points: int = 0) -> None:
+                 trajectory_points: int = 0, rest_start: bool = False) -> None:
         super().__init__()
         self.num_future_steps = num_future_steps
         # trajectory_points > 0: a B-spline of that many control points (nn/trajectory_basis.py)
-        self.basis = TrajectoryBasis(num_future_steps, trajectory_points) if trajectory_points else None
-        outputs = trajectory_points if trajectory_points else num_future_steps
+        self.basis = (TrajectoryBasis(num_future_steps, trajectory_points, rest_start=rest_start)
+                      if trajectory_points else None)
+        outputs = self.basis.num_free if trajectory_points else num_future_steps
         self.initial = nn.Sequential(MLP1(hidden, hidden, norm), nn.Linear(hidden, 2 * outputs))
         self.future_encoder = TrajectoryEncoder(2, num_future_steps, hidden, actor_channels)
         block = dict(relative=relative, norm=norm, residual=residual, pos_scale=pos_scale)
@@ -60,7 +61,7 @@ class FutureFeedback(nn.Module):
     def initial_prediction(self, e_v: Tensor) -> Tensor:
         # the running sum in float32 whatever the model's dtype (positions reach tens of metres)
         if self.basis is not None:
-            return self.basis(self.initial(e_v).float().view(-1, self.basis.num_points, 2))
+            return self.basis(self.initial(e_v).float().view(-1, self.basis.num_free, 2))
         return self.initial(e_v).float().view(-1, self.num_future_steps, 2).cumsum(1)
 
     def forward(self, e_v: Tensor, o: Tensor, data, anchor: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:

@@ -56,6 +56,17 @@ path follows the centre line's polyline, corners included; with B-spline traject
 replaced by its least-squares B-spline (:meth:`~ffinet_pyg.nn.trajectory_basis.TrajectoryBasis.project`,
 centimetres off on average), so that every trajectory stays smooth by construction.
 
+With ``kinematic_start`` :math:`T_s > 0` every trajectory leaves the current position at the
+agent's current velocity. The anchor is first blended from the rollout of the last observed step
+vector into its own path over the first :math:`T_s` steps (:func:`kinematic_start`; before the
+B-spline fit, so trajectories stay in the basis' span), and every residual starts at rest (its
+first control-point increment fixed at zero, ``rest_start`` of the basis):
+:math:`\Delta\hat{\mathbf{p}}^{k,t}_i = O(t^2)`. Without it a lane path starts along its lane at
+the last second's mean speed, and an under-trained head adds its own offset at once: measured on
+a main job's checkpoint, the top mode was 0.18 m off the truth 0.1 s ahead where constant velocity
+is 0.02 m off, and worse than constant velocity up to 1 s ahead; that is what a short future (a
+pedestrian seen for another second) is scored on.
+
 With ``score_mode_embedding`` the score head also knows which mode it scores,
 
 .. math::
@@ -113,6 +124,31 @@ def lane_path_anchor(data, num_future_steps: int, num_modes: int, lane_dilations
     return modes.float()
 
 
+def kinematic_start(anchor: Tensor, x: Tensor, x_mask: Tensor, steps: int) -> Tensor:
+    r"""The anchor ``[N, T_p, 2]`` or ``[N, K, T_p, 2]`` (agent frame) made to leave the current
+    position at the agent's current velocity:
+
+    .. math::
+        \tilde{\mathbf{a}}^t = \mathbf{a}^t + (1 - s_t)\,(t\,\mathbf{v} - \mathbf{a}^t), \qquad
+        s_t = \operatorname{smoothstep}(\min(t / T_s, 1)),
+
+    with :math:`\mathbf{v}` the last observed step vector (``x [N, T-1, 2]``, metres a step) and
+    :math:`T_s` = ``steps``: the constant-velocity rollout at first, the anchor's own path from step
+    :math:`T_s` on, a :math:`C^1` blend between. A lane path starts along its lane and at the speed
+    of the last second, not along the agent's heading at its speed now; the blend removes that
+    kink at :math:`t = 0`. Agents whose last step is unobserved keep the anchor as it is."""
+    t = torch.arange(1, anchor.size(-2) + 1, device=anchor.device, dtype=torch.float32)
+    seen = x_mask[:, -1].float()                                                   # [N]
+    v = x[:, -1].float() * seen[:, None]
+    cv = t[None, :, None] * v[:, None, :]                                          # [N, T_p, 2]
+    r = (t / steps).clamp(max=1.0)
+    w = (1.0 - r * r * (3.0 - 2.0 * r))[None, :, None] * seen[:, None, None]       # [N, T_p, 1]
+    if anchor.dim() == 4:
+        cv, w = cv.unsqueeze(1), w.unsqueeze(1)
+    anchor = anchor.float()
+    return anchor + w * (cv - anchor)
+
+
 def rank_min_risk(traj: Tensor, logits: Tensor) -> Tensor:
     r"""Scores ``[N, K]`` with those of the argmax mode and of :math:`k^\star` (least expected
     endpoint distance to the mixture, module docstring) swapped; ``traj [N, K, T_p, 2]``.
@@ -131,14 +167,16 @@ class MultiModalPredictor(nn.Module):
 
     def __init__(self, hidden: int, num_modes: int, num_future_steps: int, norm: str = "layer",
                  endpoint_scale: float = 1.0, input_norm: bool = False, trajectory_points: int = 0,
-                 mode_embedding: bool = False) -> None:
+                 mode_embedding: bool = False, rest_start: bool = False) -> None:
         super().__init__()
         self.input_norm = make_norm(norm, hidden) if input_norm else None
         self.num_modes = num_modes
         self.endpoint_scale = float(endpoint_scale)
         self.num_future_steps = num_future_steps
-        self.basis = TrajectoryBasis(num_future_steps, trajectory_points) if trajectory_points else None
-        outputs = trajectory_points if trajectory_points else num_future_steps
+        # rest_start: every mode a residual that leaves the anchor's start velocity as it is (u_1 = 0)
+        self.basis = (TrajectoryBasis(num_future_steps, trajectory_points, rest_start=rest_start)
+                      if trajectory_points else None)
+        outputs = self.basis.num_free if trajectory_points else num_future_steps
         self.branches = nn.ModuleList([MLP3(hidden, hidden, 2 * outputs, norm) for _ in range(num_modes)])
         self.endpoint = MLP2(2, hidden)                      # MLP^4
         self.score = MLP3(2 * hidden, hidden, 1, norm)
@@ -152,7 +190,7 @@ class MultiModalPredictor(nn.Module):
             g = self.input_norm(g)
         raw = torch.stack([b(g) for b in self.branches], 1)
         if self.basis is not None:                            # control-point increments -> B-spline
-            traj = self.basis(raw.view(g.size(0), self.num_modes, self.basis.num_points, 2))
+            traj = self.basis(raw.view(g.size(0), self.num_modes, self.basis.num_free, 2))
         else:                                                 # step vectors -> positions
             traj = raw.view(g.size(0), self.num_modes, self.num_future_steps, 2).float().cumsum(2)
         if anchor is not None:

@@ -21,6 +21,12 @@ The head does not output the control points themselves but their increments, in 
 :math:`\mathbf{u}` then give exactly the constant-velocity trajectory :math:`\hat{\mathbf{p}}^t = t\,
 \mathbf{u}`, and the outputs have the size a step vector has (about 1 m at 36 km/h), the scale at
 which the step-vector head learns quickly (``modules/predictor.py``), instead of tens of metres.
+
+With ``rest_start`` the first increment is fixed at zero, :math:`\mathbf{u}_1 = 0` (the head gives
+the other :math:`C - 1`): the curve leaves the origin with zero velocity,
+:math:`\dot{\hat{\mathbf{p}}}(0) \propto \mathbf{c}_1 - \mathbf{c}_0 = 0`. A *residual* on an anchor
+that starts at the agent's current velocity then keeps that velocity at :math:`t = 0`, and departs
+from the anchor only quadratically in time at first.
 """
 
 from __future__ import annotations
@@ -73,9 +79,12 @@ class TrajectoryBasis(nn.Module):
     r"""Maps ``C`` control points ``[..., C, 2]`` to ``T_p`` positions ``[..., T_p, 2]``
     (module docstring); the current position is the fixed control point :math:`\mathbf{c}_0 = 0`."""
 
-    def __init__(self, num_future_steps: int, num_points: int, degree: int = 3) -> None:
+    def __init__(self, num_future_steps: int, num_points: int, degree: int = 3, rest_start: bool = False) -> None:
         super().__init__()
         self.num_future_steps, self.num_points, self.degree = num_future_steps, num_points, degree
+        self.rest_start = rest_start
+        #: increments a head gives: ``num_points``, one fewer with ``rest_start`` (u_1 = 0)
+        self.num_free = num_points - int(rest_start)
         tau = np.arange(1, num_future_steps + 1) / num_future_steps
         full = bspline_basis(num_points + 1, degree, tau)           # [T_p, C + 1], column 0: the origin
         self.register_buffer("basis", torch.as_tensor(full[:, 1:], dtype=torch.float32), persistent=False)
@@ -86,7 +95,10 @@ class TrajectoryBasis(nn.Module):
         self.register_buffer("projection", torch.as_tensor(proj, dtype=torch.float32), persistent=False)
 
     def forward(self, increments: Tensor) -> Tensor:
-        """``increments [..., C, 2]`` (metres a step, module docstring) -> positions ``[..., T_p, 2]``."""
+        """``increments [..., C, 2]`` (metres a step, module docstring; ``[..., C - 1, 2]`` with
+        ``rest_start``, u_1 = 0 prepended) -> positions ``[..., T_p, 2]``."""
+        if self.rest_start:
+            increments = torch.cat([increments.new_zeros(*increments.shape[:-2], 1, 2), increments], -2)
         # float32 whatever the model's dtype (a bf16 cast model casts these buffers too): positions
         # reach tens of metres
         points = (increments.float() * self.spacing.float()).cumsum(-2)
@@ -100,7 +112,8 @@ class TrajectoryBasis(nn.Module):
 
     def __repr__(self) -> str:
         return (f"{self.__class__.__name__}(num_future_steps={self.num_future_steps}, "
-                f"num_points={self.num_points}, degree={self.degree})")
+                f"num_points={self.num_points}, degree={self.degree}"
+                + (", rest_start=True)" if self.rest_start else ")"))
 
 
 __all__ = ["TrajectoryBasis", "bspline_basis", "clamped_knots", "greville"]
