@@ -57,14 +57,25 @@ class TrainingStopped(RuntimeError):
     """Training cannot go on (the message says why); the last good checkpoint is kept."""
 
 
-def budget_plan(time_limit: Optional[float], elapsed: float, epoch_seconds: List[float]) -> Tuple[bool, bool]:
+#: ``budget_plan``'s allowance for a host that slows down: an epoch is the last (the decayed one)
+#: unless two more would fit at the longest epoch so far *plus this fraction*. Measured on this
+#: 2-core host: the next epoch ran up to 13 % slower than any before it (a main job of 5 epochs
+#: judged with 7 s to spare that a sixth would fit after its fifth, which then ran 13 % slower,
+#: and ended with no decayed epoch at all).
+LAST_EPOCH_MARGIN = 0.15
+
+
+def budget_plan(time_limit: Optional[float], elapsed: float, epoch_seconds: List[float],
+                margin: float = LAST_EPOCH_MARGIN) -> Tuple[bool, bool]:
     """``(stop, last)`` before an epoch under a time budget, judged by the longest epoch so far:
-    stop when it would end past ``time_limit``; ``last`` when it fits but the one after would not
-    (that epoch then runs at the decayed learning rate). Nothing is judged before a first epoch."""
+    stop when it would end past ``time_limit``; ``last`` when it fits but the one after might not,
+    both at ``1 + margin`` times the longest (that epoch then runs at the decayed learning rate;
+    should one more still fit after it, that one is decayed too). Nothing is judged before a first
+    epoch."""
     if not time_limit or not epoch_seconds:
         return False, False
     longest = max(epoch_seconds)
-    return elapsed + longest > time_limit, elapsed + 2 * longest > time_limit
+    return elapsed + longest > time_limit, elapsed + 2 * (1 + margin) * longest > time_limit
 
 
 def make_optimizer(model: torch.nn.Module, cfg: FFINetConfig) -> torch.optim.Adam:

@@ -174,6 +174,20 @@ def test_budget_plan_stops_and_keeps_a_decayed_last_epoch():
     assert budget_plan(840.0, 180.0, [180.0]) == (False, False)       # 3 more fit
     assert budget_plan(840.0, 540.0, [170.0, 180.0]) == (False, True)  # this one fits, the next would not
     assert budget_plan(840.0, 720.0, [170.0, 180.0, 180.0]) == (True, True)
+    # the main job that ended with no decayed epoch (seed 1, sixth session): before its fifth epoch
+    # 551 s had passed, the longest epoch was 141 s, and two more fitted by 7 s at face value; the
+    # fifth then took 159 s. With the margin the fifth is the decayed one.
+    assert budget_plan(840.0, 551.0, [127.0, 124.0, 114.0, 141.0], margin=0.0) == (False, False)
+    assert budget_plan(840.0, 551.0, [127.0, 124.0, 114.0, 141.0]) == (False, True)
+    # a margin never stops an epoch that fits at face value, and far from the end flags nothing
+    assert budget_plan(840.0, 690.0, [141.0], margin=0.5) == (False, True)
+    assert budget_plan(840.0, 300.0, [141.0]) == (False, False)
+    # brute force: last exactly when two more epochs at (1 + margin) x the longest would pass the limit
+    for elapsed in range(0, 840, 7):
+        for longest in (50.0, 141.0, 200.0):
+            stop, last = budget_plan(840.0, float(elapsed), [longest])
+            assert stop == (elapsed + longest > 840.0)
+            assert last == (elapsed + 2 * 1.15 * longest > 840.0)
 
 
 def test_epoch_batches_is_the_longest_epoch_that_lets_min_epochs_fit():
