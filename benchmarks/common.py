@@ -12,7 +12,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
-from typing import Callable, Dict, List, Sequence
+from typing import Callable, Dict, Iterator, List, Sequence, Tuple
 
 REPO = Path(__file__).resolve().parents[1]
 # this checkout's package, unless one is importable already (installed, or another checkout on
@@ -100,3 +100,24 @@ def write_json(path: str, payload: Dict) -> None:
     tmp.write_text(json.dumps(payload, indent=2) + "\n")
     os.replace(tmp, path)
     print(f"\nwrote {path}")
+
+
+def checkpoint_loaders(checkpoints: Sequence[str], roots: Sequence[str],
+                       batch_size: int) -> Iterator[Tuple[str, str, object, object]]:
+    """``(checkpoint, root spec, model in eval mode, DataLoader)`` for every checkpoint on every root,
+    on CPU. A spec is ``ROOT:SPLIT``, or a folder read as :func:`ffinet_pyg.evaluate.resolve_split`
+    reads it; each checkpoint's graphs are built with its own config."""
+    import torch
+    from torch_geometric.loader import DataLoader
+
+    from ffinet_pyg.data import AV2Dataset
+    from ffinet_pyg.evaluate import model_from_checkpoint, resolve_split
+
+    for ckpt in checkpoints:
+        model, cfg, _ = model_from_checkpoint(ckpt, torch.device("cpu"))
+        model.eval()
+        for spec in roots:
+            root, _, split = spec.partition(":")
+            root, split = (root, split) if split else resolve_split(root, "val")
+            ds = AV2Dataset(root, split, config=cfg, workers=1, progress=False)
+            yield ckpt, spec, model, DataLoader(ds, batch_size=batch_size)

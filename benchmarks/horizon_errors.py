@@ -23,7 +23,7 @@ from typing import Dict
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import machine, print_table, write_json  # noqa: E402
+from common import checkpoint_loaders, machine, print_table, write_json  # noqa: E402
 
 #: future steps (0.1 s each)
 HORIZONS = (1, 3, 5, 10, 20, 30, 60)
@@ -63,25 +63,14 @@ def main(argv=None) -> int:
     ap.add_argument("--max-scenes", type=int, default=160)
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
-    from torch_geometric.loader import DataLoader
-
-    from ffinet_pyg.data import AV2Dataset
-    from ffinet_pyg.evaluate import model_from_checkpoint, resolve_split
-
     results = {}
-    for ckpt in args.checkpoint:
-        model, cfg, _ = model_from_checkpoint(ckpt, torch.device("cpu"))
-        model.eval()
-        for spec in args.roots:
-            root, _, split = spec.partition(":")
-            root, split = (root, split) if split else resolve_split(root, "val")
-            ds = AV2Dataset(root, split, config=cfg, workers=1, progress=False)
-            res = study(model, DataLoader(ds, batch_size=8), args.max_scenes)
-            results.setdefault(ckpt, {})[spec] = res
-            print_table(f"{ckpt} on {spec}: mean displacement error (m) of the first-ranked mode",
-                        ["ahead", "agents", "model", "constant velocity", "ratio"],
-                        [[k, r["agents"], r["model"], r["constant velocity"],
-                          r["model"] / max(r["constant velocity"], 1e-9)] for k, r in res.items()])
+    for ckpt, spec, model, loader in checkpoint_loaders(args.checkpoint, args.roots, batch_size=8):
+        res = study(model, loader, args.max_scenes)
+        results.setdefault(ckpt, {})[spec] = res
+        print_table(f"{ckpt} on {spec}: mean displacement error (m) of the first-ranked mode",
+                    ["ahead", "agents", "model", "constant velocity", "ratio"],
+                    [[k, r["agents"], r["model"], r["constant velocity"],
+                      r["model"] / max(r["constant velocity"], 1e-9)] for k, r in res.items()])
     if args.out:
         write_json(args.out, {"machine": machine(), "max_scenes": args.max_scenes, "results": results})
     return 0

@@ -28,7 +28,7 @@ from typing import Dict
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import machine, print_table, write_json  # noqa: E402
+from common import checkpoint_loaders, machine, print_table, write_json  # noqa: E402
 from top_mode import groups  # noqa: E402
 
 CHOICES = ("probability", "min_risk", "nearest_initial", "initial", "oracle")
@@ -68,23 +68,12 @@ def main(argv=None) -> int:
     ap.add_argument("--roots", nargs="+", required=True, help="ROOT:SPLIT or a folder of scenario folders")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
-    from torch_geometric.loader import DataLoader
-
-    from ffinet_pyg.data import AV2Dataset
-    from ffinet_pyg.evaluate import model_from_checkpoint, resolve_split
-
     results = {}
-    for ckpt in args.checkpoint:
-        model, cfg, _ = model_from_checkpoint(ckpt, torch.device("cpu"))
-        model.eval()
-        for spec in args.roots:
-            root, _, split = spec.partition(":")
-            root, split = (root, split) if split else resolve_split(root, "val")
-            ds = AV2Dataset(root, split, config=cfg, workers=1, progress=False)
-            res = study(model, DataLoader(ds, batch_size=16))
-            results.setdefault(ckpt, {})[spec] = res
-            print_table(f"{ckpt} on {spec}: endpoint error (m) of the mode shown at K = 1",
-                        ["group", "agents", *CHOICES], [[g, r["agents"], *(r[c] for c in CHOICES)] for g, r in res.items()])
+    for ckpt, spec, model, loader in checkpoint_loaders(args.checkpoint, args.roots, batch_size=16):
+        res = study(model, loader)
+        results.setdefault(ckpt, {})[spec] = res
+        print_table(f"{ckpt} on {spec}: endpoint error (m) of the mode shown at K = 1",
+                    ["group", "agents", *CHOICES], [[g, r["agents"], *(r[c] for c in CHOICES)] for g, r in res.items()])
     if args.out:
         write_json(args.out, {"machine": machine(), "results": results})
     return 0
