@@ -49,7 +49,7 @@ def main(argv=None) -> int:
     from ffinet_pyg.data import AV2Dataset
     from ffinet_pyg.data.dataset import attach_lane_anchors
     from ffinet_pyg.main import CPU_PRESET
-    from ffinet_pyg.modules.predictor import lane_path_anchor
+    from ffinet_pyg.modules.predictor import anchor_windows, lane_path_anchor
     from ffinet_pyg.train import make_optimizer
 
     torch.manual_seed(0)
@@ -80,7 +80,8 @@ def main(argv=None) -> int:
             bare = batch.clone()
             del bare["agent"].lane_anchor
             t = time.perf_counter()
-            lane_path_anchor(bare, mcfg.num_future_steps, mcfg.num_modes, mcfg.lane_dilations, mcfg.anchor_window)
+            lane_path_anchor(bare, mcfg.num_future_steps, mcfg.num_modes, mcfg.lane_dilations,
+                             anchor_windows(bare["agent"], mcfg), mcfg.off_lane_types)
             walk = time.perf_counter() - t
             order = (("walked", bare), ("kept", batch)) if i % 2 == 0 else (("kept", batch), ("walked", bare))
             got = {k: step(b) for k, b in order}

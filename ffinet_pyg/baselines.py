@@ -26,6 +26,12 @@ vector, :math:`v = \lVert\mathbf{z}^{T-1}_i\rVert` metres a step (zero when that
   ...). Without a matching lane the constant-velocity forecast takes the role of the single path.
   Mode probabilities are fixed: :data:`LANE_PATHS_PROB` (the first mode is the most probable).
 
+Agents of the object types ``off_lane_types`` (default: pedestrians; the config's field of that
+name) match no lane: a pedestrian that walks beside a road or crosses a bike lane does not follow
+its centre line, so both lane baselines move it at constant velocity (and lane paths give it the
+speed variants of that). The lane-path anchor of the model reads the same field, so that an agent
+type gets the same kind of anchor in every scene it is seen in.
+
 The lane graph they walk is the scene graph's own: lane nodes (``lane.pos``, ``lane.heading``,
 ``lane.x``: centre, direction and length of each centre-line piece) and the successor relation of
 the ``l2l`` edges (relation ``pre1``: source node, then the node one step after it). Everything is
@@ -36,11 +42,12 @@ modes.
 from __future__ import annotations
 
 import math
-from typing import Dict, Optional, Tuple
+from typing import Dict, Optional, Sequence, Tuple
 
 import torch
 from torch import Tensor, nn
 
+from .data.av2_reader import OBJECT_TYPES
 from .data.graph import L2L, lane_relation_names
 from .model import FFINetOutput
 from .modules.predictor import constant_velocity_anchor
@@ -51,6 +58,8 @@ MATCH_DISTANCE = 3.0
 MATCH_ANGLE = math.pi / 4
 #: metres of match cost per radian of turn (the agent's heading to the node's, the node's to the next)
 MATCH_TURN_COST = 2.0
+#: object types that match no lane unless told otherwise (the config's ``off_lane_types`` default)
+OFF_LANE_TYPES = ("pedestrian",)
 #: lane-paths: at most this many matched lane segments start paths, nearest first
 MAX_STARTS = 3
 #: lane-paths: at most this many paths are kept per agent while branching (aligned branches first)
@@ -65,6 +74,14 @@ LANE_PATHS_PROB = (0.4, 0.12, 0.12, 0.12, 0.12, 0.12)
 MAX_LANE_PATH_MODES = 1 + len(SPEED_FACTORS)
 #: the longest walk, in lane nodes (a safety bound; walks stop once long enough)
 MAX_WALK = 4000
+
+
+def object_type_indices(names: Sequence[str]) -> Tensor:
+    """The stored integers of av2 object type names (``OBJECT_TYPES``); an unknown name is a ValueError."""
+    unknown = [n for n in names if n not in OBJECT_TYPES]
+    if unknown:
+        raise ValueError(f"unknown object types {unknown} (known: {', '.join(OBJECT_TYPES)})")
+    return torch.tensor([OBJECT_TYPES.index(n) for n in names], dtype=torch.long)
 
 
 def _wrap(a: Tensor) -> Tensor:
@@ -124,8 +141,9 @@ class LaneGraph:
     ``succ_ptr [L + 1]`` / ``succ [E]``: CSR successor lists, each sorted by how little the
     successor's heading turns from the node's; ``aligned [L]``: the first of them (-1: none)."""
 
-    def __init__(self, data, lane_dilations) -> None:
+    def __init__(self, data, lane_dilations, off_lane_types: Sequence[str] = ()) -> None:
         lane = data["lane"]
+        self.off_lane = object_type_indices(off_lane_types)
         self.num_nodes = int(lane.num_nodes)
         self.heading = lane.heading
         self.length = lane.x[:, 0].abs()
@@ -151,7 +169,8 @@ class LaneGraph:
 
     def match(self, agent, max_distance: float = MATCH_DISTANCE, max_angle: float = MATCH_ANGLE
               ) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
-        """Every (agent, lane node) pair that matches: ``(agent_idx, node, distance, along)``, where
+        """Every (agent, lane node) pair that matches (none for an agent of an ``off_lane_types``
+        type): ``(agent_idx, node, distance, along)``, where
         ``along`` is the agent's projection on the piece, clamped to ``[0, length]`` (m from its
         start). Pairs are sorted by agent, then match cost (module docstring: the distance plus
         :data:`MATCH_TURN_COST` per radian of turn), best first."""
@@ -173,6 +192,8 @@ class LaneGraph:
         dist = (rel - along[:, None] * unit).norm(dim=-1)
         angle = _wrap(self.heading[li] - agent.heading[ai]).abs()
         ok = (dist <= max_distance) & (angle <= max_angle)
+        if self.off_lane.numel() and "object_type" in agent:
+            ok &= ~torch.isin(agent.object_type[ai], self.off_lane.to(ai.device))
         ai, li, dist, along = ai[ok], li[ok], dist[ok], along[ok]
         nxt = self.aligned[li]
         ahead = torch.where(nxt >= 0, _wrap(self.heading[nxt.clamp(min=0)] - self.heading[li]).abs(),
@@ -262,13 +283,16 @@ class LaneGraph:
 class _LaneBaseline(nn.Module):
     """Shared set-up of the lane baselines: matches, the lateral offset and the walk length."""
 
-    def __init__(self, num_future_steps: int, lane_dilations=(1, 2, 4, 8, 16, 32)) -> None:
+    def __init__(self, num_future_steps: int, lane_dilations=(1, 2, 4, 8, 16, 32),
+                 off_lane_types: Sequence[str] = OFF_LANE_TYPES) -> None:
         super().__init__()
         self.num_future_steps = num_future_steps
         self.lane_dilations = tuple(lane_dilations)
+        self.off_lane_types = tuple(off_lane_types)
+        object_type_indices(self.off_lane_types)                 # unknown names fail here
 
     def lane_graph(self, data) -> LaneGraph:
-        return LaneGraph(data, self.lane_dilations)
+        return LaneGraph(data, self.lane_dilations, self.off_lane_types)
 
     @staticmethod
     def geometry(lanes: LaneGraph, agent, ai: Tensor, li: Tensor, along: Tensor) -> Tuple[Tensor, Tensor]:
@@ -304,8 +328,9 @@ class LaneFollowing(_LaneBaseline):
 class LanePaths(_LaneBaseline):
     """K = 6: distinct lane paths, farthest endpoints first, then speed variants (module docstring)."""
 
-    def __init__(self, num_future_steps: int, lane_dilations=(1, 2, 4, 8, 16, 32), num_modes: int = 6) -> None:
-        super().__init__(num_future_steps, lane_dilations)
+    def __init__(self, num_future_steps: int, lane_dilations=(1, 2, 4, 8, 16, 32), num_modes: int = 6,
+                 off_lane_types: Sequence[str] = OFF_LANE_TYPES) -> None:
+        super().__init__(num_future_steps, lane_dilations, off_lane_types)
         if not 1 <= num_modes <= MAX_LANE_PATH_MODES:
             raise ValueError(f"lane-paths gives 1 to {MAX_LANE_PATH_MODES} modes, not {num_modes}")
         self.num_modes = num_modes
@@ -435,9 +460,9 @@ def make_baseline(name: str, cfg) -> nn.Module:
     if name == "constant-velocity":
         return ConstantVelocity(cfg.num_future_steps)
     if name == "lane-following":
-        return LaneFollowing(cfg.num_future_steps, cfg.lane_dilations)
+        return LaneFollowing(cfg.num_future_steps, cfg.lane_dilations, cfg.off_lane_types)
     if name == "lane-paths":
-        return LanePaths(cfg.num_future_steps, cfg.lane_dilations, 6)
+        return LanePaths(cfg.num_future_steps, cfg.lane_dilations, 6, cfg.off_lane_types)
     raise ValueError(f"unknown baseline {name!r} (known: {', '.join(BASELINES)})")
 
 

@@ -67,7 +67,9 @@ def add_config_args(parser: argparse.ArgumentParser, skip: Sequence[str] = ()) -
         origin = typing.get_origin(hint)
         args = typing.get_args(hint)
         if origin is tuple:
-            group.add_argument(flag, dest=f.name, type=type(default[0]) if default else int, nargs="+",
+            kind = args[0] if args else int
+            # a tuple of names may be empty (``--off-lane-types`` alone: every type follows lanes)
+            group.add_argument(flag, dest=f.name, type=kind, nargs="*" if kind is str else "+",
                                default=None, help=f"default {list(default)}")
         elif hint is bool:
             group.add_argument(flag, dest=f.name, type=_parse_bool, default=None, help=f"default {default}")

@@ -35,7 +35,7 @@ def _field_hints(cls: type) -> Tuple[Tuple[str, Any], ...]:
 
 def _check_field(name: str, hint: Any, value: Any) -> Any:
     """``value`` as field ``name`` of type ``hint`` (int, float, bool, str, Optional[int],
-    Tuple[int, ...]) expects it, or :class:`ConfigError`. Bools are not numbers here, ints are floats."""
+    Tuple[int, ...], Tuple[str, ...]) expects it, or :class:`ConfigError`. Bools are not numbers here, ints are floats."""
     def bad(what: str) -> ConfigError:
         return ConfigError(f"config field {name!r} must be {what}, got {value!r} ({type(value).__name__})")
     if hint is bool:
@@ -59,6 +59,10 @@ def _check_field(name: str, hint: Any, value: Any) -> Any:
             raise bad("a string")
         return value
     if getattr(hint, "__origin__", None) is tuple:
+        if getattr(hint, "__args__", (int,))[0] is str:
+            if not isinstance(value, (list, tuple)) or any(not isinstance(v, str) for v in value):
+                raise bad("a list of strings")
+            return tuple(value)
         if not isinstance(value, (list, tuple)) or any(isinstance(v, bool) or not isinstance(v, int) for v in value):
             raise bad("a list of integers")
         return tuple(value)
@@ -161,8 +165,20 @@ class FFINetConfig:
     #: an agent the model knows little about (a short track, a type it rarely saw) starts from
     #: its own kinematics, and with the lane paths from the routes its map allows.
     trajectory_anchor: str = "lane_paths"
-    #: observed step vectors (0.1 s each) averaged into the anchor's velocity
-    anchor_window: int = 10
+    #: observed step vectors (0.1 s each) averaged into the anchor's velocity: 1, the last one, as
+    #: constant velocity uses (10, the last second's mean, lags every agent that brakes or
+    #: accelerates: the lane-path heuristic walked at it is 0.4 m worse at K = 6 on simulated
+    #: holdout scenes, 8.8 m for Austin's braking focal car; ``docs/measurements.md``)
+    anchor_window: int = 1
+    #: the same for pedestrians: 10, the last second's mean (a pedestrian's step vectors swing with
+    #: its gait: walked at its last step, the lane-path heuristic is 0.3 m worse at K = 6 on
+    #: simulated holdout pedestrians, and constant velocity 0.6 m)
+    pedestrian_anchor_window: int = 10
+    #: object types that match no lane, in the lane baselines and the lane-path anchor: their
+    #: anchors are constant velocity and its speed variants. Pedestrians walk beside roads and
+    #: across bike lanes without following a centre line; on real maps 5 of 10 matched a lane
+    #: (and got turning vehicle routes as anchors), in the simulator 4 % (``docs/measurements.md``)
+    off_lane_types: Tuple[str, ...] = ("pedestrian",)
     #: every trajectory leaves the current position at the agent's current velocity: the anchor
     #: blends from the rollout of the last observed step vector into its own path over this many
     #: future steps (a smoothstep weight; ``modules/predictor.py``, :func:`kinematic_start`), and with
@@ -248,7 +264,12 @@ class FFINetConfig:
             need(1 in self.lane_dilations,
                  f"trajectory_anchor 'lane_paths' walks successor edges: lane_dilations must include 1, "
                  f"got {list(self.lane_dilations)} (or set trajectory_anchor to 'none' or 'constant_velocity')")
-        for name in ("hidden", "num_modes", "epochs", "batch_size", "heading_window", "anchor_window"):
+        from .data.av2_reader import OBJECT_TYPES
+
+        unknown = [t for t in self.off_lane_types if t not in OBJECT_TYPES]
+        need(not unknown, f"off_lane_types must be av2 object types ({', '.join(OBJECT_TYPES)}), got {unknown}")
+        for name in ("hidden", "num_modes", "epochs", "batch_size", "heading_window", "anchor_window",
+                     "pedestrian_anchor_window"):
             need(getattr(self, name) >= 1, f"{name} must be at least 1, got {getattr(self, name)}")
         for name in ("lane_encoder_layers", "l2l_layers", "lr_decay_epoch"):
             need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
@@ -321,6 +342,8 @@ class FFINetConfig:
         unknown = sorted(set(d) - names)
         if unknown:
             raise ConfigError(f"unknown config keys {unknown}")
+        if legacy and "anchor_window" in d and "pedestrian_anchor_window" not in d:
+            d = {**d, "pedestrian_anchor_window": d["anchor_window"]}     # one window for all, then
         if legacy:
             d = {**{k: v for k, v in LEGACY_VALUES.items() if k not in d}, **d}
         return cls(**d)
@@ -383,4 +406,4 @@ PAPER_FAITHFUL: Dict[str, Any] = dict(
 )
 
 #: What a checkpoint written before these fields existed was trained with.
-LEGACY_VALUES: Dict[str, Any] = dict(PAPER_FAITHFUL, lane_neighbor_filter=False)
+LEGACY_VALUES: Dict[str, Any] = dict(PAPER_FAITHFUL, lane_neighbor_filter=False, off_lane_types=())

@@ -33,8 +33,8 @@ from .modules.current_fusion import CurrentFusion
 from .modules.encoders import LaneVectorEncoder, TrajectoryEncoder
 from .modules.future_feedback import FutureFeedback
 from .modules.interaction import GlobalFusion, ObservationInteraction
-from .modules.predictor import (MultiModalPredictor, constant_velocity_anchor, kinematic_start, lane_path_anchor,
-                                rank_min_risk)
+from .modules.predictor import (MultiModalPredictor, anchor_windows, constant_velocity_anchor, kinematic_start,
+                                lane_path_anchor, rank_min_risk)
 from .nn.lane_gcn import LaneAdjacency, LaneGCNConv, lane_edge_attr
 from .nn.mlp import MLP1
 
@@ -139,14 +139,14 @@ class FFINet(nn.Module):
         anchor = init_anchor = None                                                   # modes', initial's
         if cfg.trajectory_anchor == "constant_velocity":
             anchor = init_anchor = constant_velocity_anchor(agent.x, agent.x_mask, cfg.num_future_steps,
-                                                            cfg.anchor_window)
+                                                            anchor_windows(agent, cfg))
             if cfg.kinematic_steps:
                 anchor = init_anchor = kinematic_start(anchor, agent.x, agent.x_mask, cfg.kinematic_steps)
         elif cfg.trajectory_anchor == "lane_paths":
             anchor = agent.lane_anchor if "lane_anchor" in agent else None            # kept graphs'
             if anchor is None or tuple(anchor.shape[1:]) != (cfg.num_modes, cfg.num_future_steps, 2):
                 anchor = lane_path_anchor(data, cfg.num_future_steps, cfg.num_modes, cfg.lane_dilations,
-                                          cfg.anchor_window)                           # a^k_i
+                                          anchor_windows(agent, cfg), cfg.off_lane_types)       # a^k_i
             if cfg.kinematic_steps:
                 anchor = kinematic_start(anchor, agent.x, agent.x_mask, cfg.kinematic_steps)
             if self.predictor.basis is not None:

@@ -229,3 +229,48 @@ def test_matches_do_not_depend_on_the_order_radius_lists_neighbours(monkeypatch)
             torch.testing.assert_close(a, b, atol=0, rtol=0)
         torch.testing.assert_close(LanePaths(T_P, DIL)(data).traj, paths, atol=0, rtol=0)
     assert expected[0].numel() >= 4                      # both agents match both copies of the lane
+
+
+def test_a_pedestrian_on_a_lane_walks_at_constant_velocity_a_vehicle_follows_the_lane():
+    from ffinet_pyg.data.av2_reader import OBJECT_TYPES
+
+    seg0 = [[0, 0], [5, 0], [10, 0]]
+    seg1 = [[10, 0], [13.5, 1.5], [15, 5], [15, 10], [15, 30]]      # a left bend
+    data = scene([seg0, seg1], [(0, 1)], [(2.0, 0.0, 0.0, 0.6), (2.0, 0.0, 0.0, 0.6)])
+    data["agent"].object_type = torch.tensor([OBJECT_TYPES.index("vehicle"), OBJECT_TYPES.index("pedestrian")])
+    cv = to_scene(ConstantVelocity(T_P)(data).traj, data)[:, 0]
+    ref = reference_follow(seg0 + seg1[1:], (2.0, 0.0), 0.6, T_P)
+    follow = to_scene(LaneFollowing(T_P, DIL)(data).traj, data)[:, 0]
+    np.testing.assert_allclose(follow[0].numpy(), ref, atol=1e-3)             # the vehicle bends
+    torch.testing.assert_close(follow[1], cv[1])                              # the pedestrian walks on
+    modes = to_scene(LanePaths(T_P, DIL)(data).traj, data)[1]                 # [6, T, 2]
+    ends = modes[:, -1].numpy()
+    factors = (1.0,) + SPEED_FACTORS
+    np.testing.assert_allclose(ends[:, 0], [2.0 + f * 0.6 * T_P for f in factors], atol=1e-3)
+    np.testing.assert_allclose(ends[:, 1], 0.0, atol=1e-4)
+    # with no off-lane types the pedestrian follows the lane like the vehicle
+    both = to_scene(LaneFollowing(T_P, DIL, off_lane_types=())(data).traj, data)[:, 0]
+    torch.testing.assert_close(both[1], both[0])
+
+
+def test_off_lane_types_are_checked_and_reach_the_baselines_and_the_anchor():
+    from ffinet_pyg.baselines import make_baseline
+    from ffinet_pyg.config import ConfigError, FFINetConfig
+    from ffinet_pyg.modules.predictor import lane_path_anchor
+
+    with pytest.raises(ValueError, match="unknown object types"):
+        LaneFollowing(T_P, DIL, off_lane_types=("walker",))
+    with pytest.raises(ConfigError, match="off_lane_types"):
+        FFINetConfig(off_lane_types=("walker",))
+    assert FFINetConfig.from_dict({}, legacy=True).off_lane_types == ()     # checkpoints from before
+    cfg = FFINetConfig(num_future_steps=T_P, lane_dilations=DIL, off_lane_types=("vehicle",))
+    assert make_baseline("lane-paths", cfg).off_lane_types == ("vehicle",)
+    lane = [[0, 0], [10, 0], [20, 0]]
+    turn = [[20, 0], [25, 2], [28, 8], [30, 30]]
+    data = scene([lane, turn], [(0, 1)], [(5.0, 0.0, 0.0, 1.0)])
+    data["agent"].object_type = torch.tensor([0])                            # a vehicle
+    on = lane_path_anchor(data, T_P, 6, DIL, 1, ())
+    off = lane_path_anchor(data, T_P, 6, DIL, 1, ("vehicle",))
+    assert float(on[0, 0, -1, 1]) > 1.0                                      # into the turn
+    t = torch.arange(1, T_P + 1, dtype=torch.float32)
+    torch.testing.assert_close(off[0, 0], torch.stack([t, torch.zeros(T_P)], -1))   # straight on

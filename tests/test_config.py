@@ -66,3 +66,11 @@ def test_declared_torch_floor_has_what_the_code_calls():
     import torch
 
     assert hasattr(torch, "get_autocast_dtype")
+
+
+def test_a_list_of_names_may_be_given_empty_on_the_command_line():
+    assert config_from_args(parse()).off_lane_types == ("pedestrian",)
+    assert config_from_args(parse("--off-lane-types")).off_lane_types == ()
+    assert config_from_args(parse("--off-lane-types", "pedestrian", "cyclist")).off_lane_types == ("pedestrian", "cyclist")
+    with pytest.raises(ValueError, match="a list of strings"):
+        FFINetConfig.from_dict({"off_lane_types": [1]})

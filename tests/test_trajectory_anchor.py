@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from ffinet_pyg.modules.predictor import constant_velocity_anchor
+from ffinet_pyg.modules.predictor import anchor_windows, constant_velocity_anchor
 
 
 def test_anchor_matches_a_loop_over_agents():
@@ -54,6 +54,7 @@ def test_model_with_zero_residual_heads_forecasts_the_anchor(sample_dir, points)
     assert PAPER_FAITHFUL["trajectory_anchor"] == "none"
     cfg = FFINetConfig(hidden=16, actor_channels=(8, 16, 16), lane_encoder_layers=1, l2l_layers=1,
                        trajectory_points=points, trajectory_anchor="constant_velocity", anchor_window=5,
+                       pedestrian_anchor_window=5,
                        kinematic_start=0)
     data = process_scene(sample_dir, cfg)
     torch.manual_seed(0)
@@ -124,6 +125,7 @@ def test_model_with_zero_residual_heads_forecasts_the_lane_paths(sample_dir, poi
 
     cfg = FFINetConfig(hidden=16, actor_channels=(8, 16, 16), lane_encoder_layers=1, l2l_layers=1,
                        trajectory_points=points, trajectory_anchor="lane_paths", anchor_window=5,
+                       pedestrian_anchor_window=5,
                        kinematic_start=0)
     data = process_scene(sample_dir, cfg)
     torch.manual_seed(0)
@@ -196,7 +198,8 @@ def test_kept_graphs_carry_the_anchors_the_model_would_walk(synthetic_root):
     assert "lane_anchor" in kept[0]["agent"] and "lane_anchor" not in plain[0]["agent"]
     assert plain.attach_lane_anchors() == 0                     # graphs read from disk are not kept
     batch = next(iter(DataLoader(kept, batch_size=3)))
-    walked = lane_path_anchor(batch, cfg.num_future_steps, cfg.num_modes, cfg.lane_dilations, cfg.anchor_window)
+    walked = lane_path_anchor(batch, cfg.num_future_steps, cfg.num_modes, cfg.lane_dilations,
+                              anchor_windows(batch["agent"], cfg), cfg.off_lane_types)
     assert batch["agent"].lane_anchor.shape == (batch["agent"].num_nodes, 6, 60, 2)
     assert torch.allclose(batch["agent"].lane_anchor, walked, atol=1e-5)
     moved = (walked[:, :, -1] - walked[:, :, 0]).norm(dim=-1)
@@ -220,3 +223,32 @@ def test_kept_graphs_carry_the_anchors_the_model_would_walk(synthetic_root):
                       progress=False, keep_in_memory=True)
     none[0]
     assert none.attach_lane_anchors() == 0 and "lane_anchor" not in none[0]["agent"]
+
+
+def test_per_agent_windows_average_each_agents_own_last_steps():
+    """``window`` as one integer an agent: the same as the scalar window, row by row."""
+    torch.manual_seed(0)
+    x = torch.randn(4, 49, 2)
+    mask = torch.rand(4, 49) > 0.3
+    window = torch.tensor([1, 3, 10, 49])
+    out = constant_velocity_anchor(x, mask, 60, window)
+    for i, w in enumerate(window.tolist()):
+        torch.testing.assert_close(out[i], constant_velocity_anchor(x[i:i + 1], mask[i:i + 1], 60, w)[0])
+
+
+def test_pedestrians_take_their_own_window():
+    from ffinet_pyg.config import FFINetConfig
+    from ffinet_pyg.data.av2_reader import OBJECT_TYPES
+
+    cfg = FFINetConfig(anchor_window=1, pedestrian_anchor_window=10)
+    agent = {"x": torch.zeros(3, 49, 2),
+             "object_type": torch.tensor([OBJECT_TYPES.index(t) for t in ("vehicle", "pedestrian", "cyclist")])}
+
+    class Store(dict):
+        def __getattr__(self, k):
+            return self[k]
+
+    assert anchor_windows(Store(agent), cfg).tolist() == [1, 10, 1]
+    # a checkpoint from when one window served every agent keeps it for pedestrians too
+    old = {k: v for k, v in FFINetConfig(anchor_window=10).to_dict().items() if k != "pedestrian_anchor_window"}
+    assert FFINetConfig.from_dict(old, legacy=True).pedestrian_anchor_window == 10

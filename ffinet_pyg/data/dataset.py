@@ -315,20 +315,20 @@ def attach_lane_anchors(graphs: List[HeteroData], config: FFINetConfig, batch_si
     run over walk steps, not agents) and each scene keeps its own rows. Graphs that already hold
     anchors are skipped; returns how many got them. The model reads them where their shape is its
     own (:meth:`FFINet.forward`) and otherwise walks the batch itself; both give the same anchors
-    (tested). ``anchor_window``, ``lane_dilations``, ``num_modes`` and ``num_future_steps`` are the
+    (tested). ``anchor_window``, ``pedestrian_anchor_window``, ``off_lane_types``, ``lane_dilations``, ``num_modes`` and ``num_future_steps`` are the
     config's: a model must use the same ones."""
     if config.trajectory_anchor != "lane_paths":
         return 0
     from torch_geometric.data import Batch
 
-    from ..modules.predictor import lane_path_anchor      # the model's own walk
+    from ..modules.predictor import anchor_windows, lane_path_anchor      # the model's own walk
 
     todo = [g for g in graphs if "lane_anchor" not in g["agent"]]
     for i in range(0, len(todo), batch_size):
         chunk = todo[i:i + batch_size]
         batch = Batch.from_data_list(chunk)
         anchor = lane_path_anchor(batch, config.num_future_steps, config.num_modes, config.lane_dilations,
-                                  config.anchor_window)
+                                  anchor_windows(batch["agent"], config), config.off_lane_types)
         ptr = batch["agent"].ptr.tolist()
         for j, g in enumerate(chunk):
             g["agent"].lane_anchor = anchor[ptr[j]:ptr[j + 1]].clone()

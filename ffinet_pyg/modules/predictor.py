@@ -32,8 +32,10 @@ own constant-velocity rollout (:func:`constant_velocity_anchor`),
     \hat{\mathbf{p}}^{k,t}_i = t\,\bar{\mathbf{z}}_i + \Delta\hat{\mathbf{p}}^{k,t}_i, \qquad
     \bar{\mathbf{z}}_i = \frac{\sum_{t > T-1-W} a^t_i \mathbf{z}^t_i}{\max(1, \sum_{t > T-1-W} a^t_i)},
 
-the mean of the last :math:`W` (``anchor_window``) observed step vectors in the agent frame
-(zero for an agent seen at the current step only). The heads then learn how agents *depart* from
+the mean of the last :math:`W_i` observed step vectors in the agent frame (zero for an agent seen
+at the current step only): :math:`W_i` = ``anchor_window`` (1: the last step, the velocity constant
+velocity extrapolates), or ``pedestrian_anchor_window`` (10) for a pedestrian, whose step vectors
+swing with its gait (:func:`anchor_windows`). The heads then learn how agents *depart* from
 their kinematics; an agent whose features say little keeps its own speed and course instead of the
 average behaviour of the training data. Linear in :math:`t`, the rollout lies in the B-spline's
 span, so the function class is unchanged.
@@ -48,8 +50,8 @@ its first (the lane-following path),
 
 where :math:`\mathbf{a}^k_i` walks the agent's :math:`k`-th distinct lane path (farthest
 endpoints first, then the same paths at 0.8x, 1.2x, ... the speed; constant velocity without a
-matching lane) at the speed :math:`\lVert\bar{\mathbf{z}}_i\rVert` of the mean step vector
-above. Mode :math:`k` then starts from a route the map allows: the heads learn where agents leave
+matching lane, and for the ``off_lane_types``, pedestrians by default, which match none) at the
+speed :math:`\lVert\bar{\mathbf{z}}_i\rVert` of the mean step vector above. Mode :math:`k` then starts from a route the map allows: the heads learn where agents leave
 their lane and how they change speed, and the score head, which sees every mode's endpoint,
 learns which route is taken. The anchors are inputs (no gradient) and add no parameters. A lane
 path follows the centre line's polyline, corners included; with B-spline trajectories each is
@@ -93,7 +95,7 @@ expectation under the model's own mixture.
 
 from __future__ import annotations
 
-from typing import Optional, Tuple
+from typing import Optional, Tuple, Union
 
 import torch
 from torch import Tensor, nn
@@ -102,25 +104,47 @@ from ..nn.mlp import MLP2, MLP3, make_norm
 from ..nn.trajectory_basis import TrajectoryBasis
 
 
-def constant_velocity_anchor(x: Tensor, x_mask: Tensor, num_future_steps: int, window: int) -> Tensor:
+def constant_velocity_anchor(x: Tensor, x_mask: Tensor, num_future_steps: int,
+                             window: Union[int, Tensor]) -> Tensor:
     """``[N, T_p, 2]``: the mean of each agent's last ``window`` valid step vectors ``x [N, T-1, 2]``
-    (agent frame; ``x_mask [N, T-1]``) times 1..T_p, in float32; zero where none of them is valid."""
-    xs, m = x[:, -window:].float(), x_mask[:, -window:].float()
+    (agent frame; ``x_mask [N, T-1]``) times 1..T_p, in float32; zero where none of them is valid.
+    ``window``: one for every agent, or one each (``[N]``, :func:`anchor_windows`)."""
+    steps = x.size(1)
+    if isinstance(window, Tensor):
+        back = torch.arange(steps, 0, -1, device=x.device)                   # steps back: T-1 .. 1
+        inside = back[None, :] <= window.to(x.device)[:, None]               # [N, T-1]
+        xs, m = x.float(), (x_mask & inside).float()
+    else:
+        xs, m = x[:, -window:].float(), x_mask[:, -window:].float()
     v = (xs * m.unsqueeze(-1)).sum(1) / m.sum(1, keepdim=True).clamp(min=1.0)            # [N, 2]
     t = torch.arange(1, num_future_steps + 1, device=x.device, dtype=torch.float32)
     return t[None, :, None] * v[:, None, :]
 
 
-def lane_path_anchor(data, num_future_steps: int, num_modes: int, lane_dilations, window: int) -> Tensor:
+def anchor_windows(agent, cfg) -> Tensor:
+    """``[N]``: the steps averaged into each agent's anchor velocity: ``cfg.pedestrian_anchor_window``
+    for pedestrians (their step vectors swing with their gait), ``cfg.anchor_window`` for the rest."""
+    from ..data.av2_reader import OBJECT_TYPES
+
+    n = agent.x.size(0)
+    out = torch.full((n,), cfg.anchor_window, dtype=torch.long, device=agent.x.device)
+    if "object_type" in agent:
+        out[agent.object_type == OBJECT_TYPES.index("pedestrian")] = cfg.pedestrian_anchor_window
+    return out
+
+
+def lane_path_anchor(data, num_future_steps: int, num_modes: int, lane_dilations, window: Union[int, Tensor],
+                     off_lane_types=("pedestrian",)) -> Tensor:
     """``[N, K, T_p, 2]`` (agent frame, float32, no gradient): the ``lane-paths`` heuristic's K
     modes (:class:`~ffinet_pyg.baselines.LanePaths`), walked at each agent's mean step vector of
-    its last ``window`` valid steps (:func:`constant_velocity_anchor`'s velocity)."""
+    its last ``window`` (an int, or ``[N]``) valid steps (:func:`constant_velocity_anchor`'s velocity); agents of the
+    ``off_lane_types`` match no lane (constant velocity and its speed variants)."""
     from ..baselines import LanePaths          # baselines import the model's output type
 
     agent = data["agent"]
     with torch.no_grad(), torch.autocast(agent.x.device.type, enabled=False):
         velocity = constant_velocity_anchor(agent.x, agent.x_mask, 1, window)[:, 0]       # [N, 2]
-        modes = LanePaths(num_future_steps, lane_dilations, num_modes).modes(data, velocity)
+        modes = LanePaths(num_future_steps, lane_dilations, num_modes, off_lane_types).modes(data, velocity)
     return modes.float()
 
 
