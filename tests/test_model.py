@@ -264,15 +264,16 @@ def test_model_fits_one_small_scene(synthetic_graphs):
     loss_fn = FFINetLoss(cfg)
     batch = batch_of(synthetic_graphs[:1])
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)     # the paper's learning rate
-    first = None
-    for step in range(100):
+    losses = []
+    for step in range(150):
         opt.zero_grad()
         loss = loss_fn(model(batch), batch)["total"]
         loss.backward()
         opt.step()
-        if first is None:
-            first = loss.item()
-    assert loss.item() < first / 10, (first, loss.item())
+        losses.append(loss.item())
+    # 150 steps, judged on the last ten: where the loss is at step 100 swings 2x with float rounding
+    # (1.27 or 2.17 from 13.9 for two anchors equal to 4e-6 m), by step 150 it is 0.2-0.4
+    assert min(losses[-10:]) < losses[0] / 10, (losses[0], losses[-10:])
 
 
 def test_min_risk_ranking_against_brute_force():
