@@ -158,7 +158,7 @@ class FFINetConfig:
     trajectory_points: int = 10
     #: what every trajectory (the K modes and the initial prediction) is predicted *around*:
     #: "lane_paths" (mode k is a residual on the k-th path of the lane-paths heuristic, walked at
-    #: the agent's mean speed of its last ``anchor_window`` observed steps, the initial prediction
+    #: the agent's speed over its last ``anchor_window`` observed steps, the initial prediction
     #: one on its first; at most 6 modes; needs lane dilation 1; ``modules/predictor.py``),
     #: "constant_velocity" (a residual on the agent's mean step vector of those steps, rolled out
     #: over the horizon) or "none" (paper: the heads give the whole displacement). With an anchor
@@ -177,7 +177,7 @@ class FFINetConfig:
     #: object types that match no lane, in the lane baselines and the lane-path anchor: their
     #: anchors are constant velocity and its speed variants. Pedestrians walk beside roads and
     #: across bike lanes without following a centre line; on real maps 5 of 10 matched a lane
-    #: (and got turning vehicle routes as anchors), in the simulator 4 % (``docs/measurements.md``)
+    #: (and got turning vehicle routes as anchors), in the simulator 2-6 % (``docs/measurements.md``)
     off_lane_types: Tuple[str, ...] = ("pedestrian",)
     #: every trajectory leaves the current position at the agent's current velocity: the anchor
     #: blends from the rollout of the last observed step vector into its own path over this many
