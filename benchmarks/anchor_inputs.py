@@ -25,7 +25,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Dict
+from typing import Dict, Iterator
 
 import torch
 
@@ -46,6 +46,16 @@ def loader_for(spec: str, cfg, batch_size: int = 16):
     return DataLoader(AV2Dataset(root, split, config=cfg, workers=1, progress=False), batch_size=batch_size)
 
 
+def scene_batches(loader, max_scenes: int) -> Iterator:
+    """The loader's batches until ``max_scenes`` scenes have been read (the last batch may pass it)."""
+    scenes = 0
+    for batch in loader:
+        if scenes >= max_scenes:
+            return
+        scenes += batch.num_graphs
+        yield batch
+
+
 @torch.no_grad()
 def speed_study(cfg, loader, max_scenes: int) -> Dict[str, Dict[str, float]]:
     from ffinet_pyg.baselines import LanePaths
@@ -54,11 +64,7 @@ def speed_study(cfg, loader, max_scenes: int) -> Dict[str, Dict[str, float]]:
 
     paths = LanePaths(cfg.num_future_steps, cfg.lane_dilations, 6, cfg.off_lane_types)
     sums: Dict[str, list] = {}
-    scenes = 0
-    for batch in loader:
-        if scenes >= max_scenes:
-            break
-        scenes += batch.num_graphs
+    for batch in scene_batches(loader, max_scenes):
         a = batch["agent"]
         full = a.y_mask.all(1)
         ped = a.object_type == OBJECT_TYPES.index("pedestrian")
@@ -89,11 +95,7 @@ def match_study(cfg, loader, max_scenes: int) -> Dict[str, Dict[str, int]]:
     from ffinet_pyg.data.av2_reader import OBJECT_TYPES
 
     out: Dict[str, Dict[str, int]] = {}
-    scenes = 0
-    for batch in loader:
-        if scenes >= max_scenes:
-            break
-        scenes += batch.num_graphs
+    for batch in scene_batches(loader, max_scenes):
         a = batch["agent"]
         matched = {}
         for label, types in (("matched", ()), ("matched with off_lane_types", cfg.off_lane_types)):

@@ -47,6 +47,7 @@ from typing import Dict, Optional, Sequence, Tuple
 import torch
 from torch import Tensor, nn
 
+from .config import OFF_LANE_TYPES
 from .data.av2_reader import OBJECT_TYPES
 from .data.graph import L2L, lane_relation_names
 from .model import FFINetOutput
@@ -58,8 +59,6 @@ MATCH_DISTANCE = 3.0
 MATCH_ANGLE = math.pi / 4
 #: metres of match cost per radian of turn (the agent's heading to the node's, the node's to the next)
 MATCH_TURN_COST = 2.0
-#: object types that match no lane unless told otherwise (the config's ``off_lane_types`` default)
-OFF_LANE_TYPES = ("pedestrian",)
 #: lane-paths: at most this many matched lane segments start paths, nearest first
 MAX_STARTS = 3
 #: lane-paths: at most this many paths are kept per agent while branching (aligned branches first)

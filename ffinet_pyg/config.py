@@ -69,6 +69,11 @@ def _check_field(name: str, hint: Any, value: Any) -> Any:
     return value
 
 
+#: object types that match no lane by default (``FFINetConfig.off_lane_types``; the lane baselines'
+#: and the lane-path anchor's default too)
+OFF_LANE_TYPES: Tuple[str, ...] = ("pedestrian",)
+
+
 @dataclass
 class FFINetConfig:
     # --- time (Argoverse 2: T = 50 observed, T_p = 60 future steps at 10 Hz)
@@ -178,7 +183,7 @@ class FFINetConfig:
     #: anchors are constant velocity and its speed variants. Pedestrians walk beside roads and
     #: across bike lanes without following a centre line; on real maps 5 of 10 matched a lane
     #: (and got turning vehicle routes as anchors), in the simulator 2-6 % (``docs/measurements.md``)
-    off_lane_types: Tuple[str, ...] = ("pedestrian",)
+    off_lane_types: Tuple[str, ...] = OFF_LANE_TYPES
     #: every trajectory leaves the current position at the agent's current velocity: the anchor
     #: blends from the rollout of the last observed step vector into its own path over this many
     #: future steps (a smoothstep weight; ``modules/predictor.py``, :func:`kinematic_start`), and with

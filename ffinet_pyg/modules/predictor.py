@@ -100,6 +100,8 @@ from typing import Optional, Tuple, Union
 import torch
 from torch import Tensor, nn
 
+from ..config import OFF_LANE_TYPES
+from ..data.av2_reader import OBJECT_TYPES
 from ..nn.mlp import MLP2, MLP3, make_norm
 from ..nn.trajectory_basis import TrajectoryBasis
 
@@ -124,8 +126,6 @@ def constant_velocity_anchor(x: Tensor, x_mask: Tensor, num_future_steps: int,
 def anchor_windows(agent, cfg) -> Tensor:
     """``[N]``: the steps averaged into each agent's anchor velocity: ``cfg.pedestrian_anchor_window``
     for pedestrians (their step vectors swing with their gait), ``cfg.anchor_window`` for the rest."""
-    from ..data.av2_reader import OBJECT_TYPES
-
     n = agent.x.size(0)
     out = torch.full((n,), cfg.anchor_window, dtype=torch.long, device=agent.x.device)
     if "object_type" in agent:
@@ -134,7 +134,7 @@ def anchor_windows(agent, cfg) -> Tensor:
 
 
 def lane_path_anchor(data, num_future_steps: int, num_modes: int, lane_dilations, window: Union[int, Tensor],
-                     off_lane_types=("pedestrian",)) -> Tensor:
+                     off_lane_types=OFF_LANE_TYPES) -> Tensor:
     """``[N, K, T_p, 2]`` (agent frame, float32, no gradient): the ``lane-paths`` heuristic's K
     modes (:class:`~ffinet_pyg.baselines.LanePaths`), walked at each agent's mean step vector of
     its last ``window`` (an int, or ``[N]``) valid steps (:func:`constant_velocity_anchor`'s velocity); agents of the
