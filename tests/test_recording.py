@@ -44,7 +44,13 @@ def test_tracker_noise_leaves_the_ego_exact_and_jitters_the_rest():
     p, h, v = tracker_noise(pos, head, valid, types, exact, rng, rules)
     assert not p[0].any() and np.allclose(h[0], 0.3)
     rms = np.sqrt((p[1:] ** 2).sum(-1).mean(1) / 2)             # per axis
-    assert abs(np.median(rms) - rules.position_noise) < 0.08
+    assert abs(np.median(rms[:24]) - rules.position_noise) < 0.08
+    assert abs(np.median(rms[24:]) - rules.pedestrian_noise * rules.position_noise) < 0.08 * rules.pedestrian_noise
+    # the same draw with one noise for all types (versions 1-5): pedestrians' error is that one scaled
+    p1, _, _ = tracker_noise(pos, head, valid, types, exact, np.random.default_rng(1),
+                             RecordingRules(pedestrian_noise=1.0))
+    np.testing.assert_allclose(p[:25], p1[:25])
+    np.testing.assert_allclose(p[25:], rules.pedestrian_noise * p1[25:], atol=1e-12)
     assert np.allclose(h[25:], 0.3), "pedestrians keep their heading"
     assert np.abs(h[1:25] - 0.3).std() > 0.002
     # a stationary track's smoothed speed stays well under what raw differences of the jitter give
@@ -210,3 +216,37 @@ def test_future_stats_give_the_baselines_own_errors(sample_dir):
         m = ForecastMetrics()
         m.update(out.traj, out.prob, data)
         assert abs(m.compute()["minFDE_k1"] - float(rows[key][focal][0])) < 1e-3
+
+
+def test_pedestrian_jumps_are_spread_out_and_nothing_else_moves():
+    """SUMO's forward jumps of a walking person (a 0.35 m step among 0.13 m ones) are taken out of
+    the step and given back over ``JUMP_RAMP`` steps; vehicles, smooth walks and a pedestrian's turn
+    keep their positions, and the track rejoins SUMO's."""
+    from ffinet_pyg.sim.traffic import JUMP_RAMP, PEDESTRIAN_JUMP, smooth_pedestrian_jumps
+
+    s = 110
+    t = np.arange(s, dtype=float)
+    walk = np.stack([0.13 * t, np.zeros(s)], -1)
+    jumped = walk.copy()
+    jumped[41:, 0] += 0.22                                   # step 40 -> 41 is 0.35 m
+    turn = np.where(t[:, None] < 50, walk, np.stack([np.full(s, 0.13 * 50), 0.13 * (t - 50)], -1))
+    position = np.stack([jumped, jumped, walk, turn])        # a pedestrian, a vehicle, two pedestrians
+    valid = np.ones((4, s), bool)
+    kinds = ["pedestrian", "vehicle", "pedestrian", "pedestrian"]
+    out = smooth_pedestrian_jumps(position, valid, kinds)
+    np.testing.assert_array_equal(out[1:], position[1:])
+    step = np.diff(out[0], axis=0)
+    change = np.linalg.norm(np.diff(step, axis=0), axis=-1)
+    assert change.max() < 0.25 * PEDESTRIAN_JUMP            # no spike left
+    np.testing.assert_allclose(out[0, :41], jumped[:41])
+    np.testing.assert_allclose(out[0, 41 + JUMP_RAMP:], jumped[41 + JUMP_RAMP:])
+    np.testing.assert_allclose(out[0, 41], walk[41], atol=1e-9)            # the jump taken out ...
+    np.testing.assert_allclose(out[0, 42, 0], walk[42, 0] + 0.22 / JUMP_RAMP, atol=1e-9)   # ... given back
+    # a step longer than a pedestrian can make is left for implausible_steps to drop
+    far = jumped.copy()
+    far[41:, 0] += 1.2
+    np.testing.assert_array_equal(smooth_pedestrian_jumps(far[None], valid[:1], kinds[:1])[0], far)
+    # an unobserved neighbour step: nothing is judged there, and invalid steps keep their values
+    valid[0, 40] = False
+    out = smooth_pedestrian_jumps(position, valid, kinds)
+    np.testing.assert_array_equal(out[0], position[0])

@@ -205,7 +205,7 @@ def test_main_job_end_to_end(tmp_path, monkeypatch):
 
     data = tmp_path / "data" / f"sumo-v{GENERATOR_VERSION}"
     assert (out / "run" / "best.pt").is_file() and (data / "generation.json").is_file()
-    assert json.loads((data / "generation.json").read_text())["generator"] == GENERATOR_VERSION == 5
+    assert json.loads((data / "generation.json").read_text())["generator"] == GENERATOR_VERSION == 6
 
 
 def _foreign_folder(split_dir, name="user-scene"):
@@ -374,3 +374,37 @@ def test_stats_columns_named_apart():
     assert root_labels(["data/sumo-v5/holdout", "data/sumo-v4/holdout", "../shared/data/av2"]) == [
         "sumo-v5/holdout", "sumo-v4/holdout", "av2"]
     assert root_labels(["a/val", "b/train"]) == ["val", "train"]
+
+
+def test_runners_share_and_speed(tmp_path):
+    """Version 6: with ``runner_share`` 1 every pedestrian that sets off runs at 0.9x a top speed drawn
+    from ``runner_speeds``; with 0 none runs faster than SUMO's walk; the draw is reproducible and bad
+    values are refused."""
+    import subprocess
+
+    from ffinet_pyg.sim.network import sumo_home
+    from ffinet_pyg.sim.traffic import make_routes, simulate
+
+    net = tmp_path / "net.net.xml"
+    subprocess.run([str(sumo_home() / "bin" / "netgenerate"), "--grid", "--grid.number", "3", "--grid.length", "120",
+                    "--sidewalks.guess", "true", "--crossings.guess", "true", "-o", str(net)],
+                   check=True, capture_output=True)
+    routes = make_routes(net, tmp_path, np.random.default_rng(2), 150.0, 1.0)
+
+    def pedestrian_speeds(share, speeds=(4.0, 5.0)):
+        tracks = simulate(net, routes, 150.0, 7, tmp_path / "sumo.log", runner_share=share, runner_speeds=speeds)
+        peds = [i for i, k in enumerate(tracks.object_type) if k == "pedestrian"]
+        assert len(peds) >= 5
+        speed = np.linalg.norm(tracks.velocity, axis=-1)
+        # each pedestrian's speed while it moves (it may wait at a crossing)
+        return np.array([np.median(speed[i][tracks.valid[i] & (speed[i] > 0.5)]) for i in peds
+                         if (tracks.valid[i] & (speed[i] > 0.5)).sum() >= 20])
+
+    walk, run = pedestrian_speeds(0.0), pedestrian_speeds(1.0)
+    assert walk.size and run.size
+    assert walk.max() < 2.0 and 1.0 < np.median(walk)
+    assert 0.8 * 4.0 < run.min() and run.max() < 5.0
+    assert np.array_equal(run, pedestrian_speeds(1.0))
+    for kw in ({"runner_share": 1.5}, {"runner_share": -0.1}, {"runner_speeds": (5.0, 4.0)}, {"runner_speeds": (0.0, 4.0)}):
+        with pytest.raises(ValueError, match="runner_"):
+            simulate(net, routes, 10.0, 7, tmp_path / "sumo.log", **kw)

@@ -75,7 +75,7 @@ def _job_seed(seed: int, split: str, job: int) -> np.random.SeedSequence:
 
 @dataclass(frozen=True)
 class GeneratorRules:
-    """What generator versions 3 to 5 changed against version 2 (whose values are in the comments),
+    """What generator versions 3 to 6 changed against version 2 (whose values are in the comments),
     each measured with ``benchmarks/generator_study.py`` against what ``sim stats`` measures on real
     scenes (``docs/simulator.md``)."""
 
@@ -109,6 +109,14 @@ class GeneratorRules:
     #: m/s: a junction gets a traffic light when its incoming lanes' speed limits sum to this
     #: (``netgenerate --tls.guess.threshold``; v2-v4: SUMO's default, 250 km/h)
     tls_guess_threshold: float = 250 / 3.6
+    #: chance that a pedestrian runs (every version: 0, every pedestrian walks at SUMO's 1.2-1.5 m/s;
+    #: none of 2,256 in 400 training scenes of version 5 is faster than 1.9 m/s). Argoverse 2 has no
+    #: type for joggers, runners or people on scooters and skateboards: they are pedestrians, and 2 of
+    #: the 10 pedestrians with a future in the three shared real scenes move at 4.9 and 5.4 m/s. 0.1
+    #: was measured and not kept: no real pedestrian's forecast improved (docs/simulator.md, "runners")
+    runner_share: float = 0.0
+    #: m/s: a runner's top speed, drawn uniformly (SUMO's walking model then moves it at about 0.9x)
+    runner_speeds: Tuple[float, float] = (3.0, 6.0)
 
 
 def run_job(out: str, split: str, job: int, seed: int, count: int, rules: Optional[Dict] = None) -> JobResult:
@@ -140,7 +148,8 @@ def run_job(out: str, split: str, job: int, seed: int, count: int, rules: Option
         road = parse_network(net, default_width=info["lane_width"])
         routes = make_routes(net, work, rng, duration, density=float(rng.uniform(0.5, 1.3)) * gen.demand_scale,
                              turn_ratios=gen.turn_ratios)
-        tracks = simulate(net, routes, duration, int(rng.integers(1 << 30)), work / "sumo.log", gen.imperfection)
+        tracks = simulate(net, routes, duration, int(rng.integers(1 << 30)), work / "sumo.log", gen.imperfection,
+                          gen.runner_share, gen.runner_speeds)
     city = f"sumo-{info['layout']}"
     dropped: Dict[str, int] = {}
     written = skipped = 0

@@ -15,7 +15,8 @@ tracker produced, not from the world. :func:`record` turns the agents of one win
   parameters give 0.070 / 0.029 / 0.69 on the generated data (2026-12-14). White AR(1) noise of
   the same spread moves twice as far a step and adds ~11 m/s^2 of spurious acceleration. Vehicle headings
   get the same kind of error, ``heading_noise`` (the real stationary vehicles: median spread
-  0.6 degrees). Velocities are re-derived from the noisy positions, smoothed over
+  0.6 degrees). Pedestrian tracks get ``pedestrian_noise`` times the position error (real ones are
+  smoother: see the field). Velocities are re-derived from the noisy positions, smoothed over
   ``velocity_window`` steps each side as a tracker's filter does (the real stationary objects
   report speeds of 0.0-0.2 m/s; this package's model reads positions only).
 * **Occlusion**: each tracked agent other than the AV and the focal one is, with probability
@@ -58,6 +59,15 @@ class RecordingRules:
     static_objects: float = 4.0
     riderless_bicycles: float = 2.0
     standing_pedestrians: float = 3.0
+    #: factor on ``position_noise`` for pedestrian tracks (v1-v5: 1, the same noise for every type).
+    #: Real pedestrian tracks are twice as smooth as one noise for all made them: the RMS change of a
+    #: track's step vector from one step to the next is 0.013-0.014 m for the 10 moving pedestrians of
+    #: the three shared real scenes and 0.006 for the 4 standing ones, against 0.024 and 0.021 on version
+    #: 5's holdout split (and 0.006 for a still pedestrian needs the noise at 0.3x; SUMO's own walking
+    #: adds about 0.012 to moving ones). With the same noise as vehicles, a pedestrian's last step
+    #: predicted its future worse than its mean step over the last second, the reverse of the real
+    #: scenes (docs/simulator.md, "pedestrian tracks")
+    pedestrian_noise: float = 0.3
 
 
 def ar1_noise(rng: np.random.Generator, shape: Tuple[int, ...], sigma: float, rho: float) -> np.ndarray:
@@ -110,6 +120,7 @@ def tracker_noise(position: np.ndarray, heading: np.ndarray, valid: np.ndarray, 
     (their velocity is still the smoothed difference of their positions)."""
     n, s = valid.shape
     noise = tracker_error(rng, (n, s, 2), rules.position_noise, rules.noise_correlation, rules.noise_smoothing)
+    noise *= np.where(np.array([t == "pedestrian" for t in object_type], dtype=bool), rules.pedestrian_noise, 1.0)[:, None, None]
     noise[exact] = 0.0
     pos = np.where(valid[..., None], position + noise, 0.0)
     headed = np.array([t in HEADED for t in object_type], dtype=bool) & ~exact

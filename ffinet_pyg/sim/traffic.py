@@ -20,7 +20,7 @@ import sys
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -153,20 +153,73 @@ def implausible_steps(position: np.ndarray, valid: np.ndarray, kinds: Sequence[s
     return out
 
 
+#: m per 0.1 s step, squared: a pedestrian's step vector that differs from the mean of its two
+#: neighbours by more than this (10 m/s^2) is a jump of SUMO's, not a walk. SUMO moves a person
+#: forward by 0.2-0.9 m in one step where its walk passes from a sidewalk to a walking area or a
+#: crossing: 12 % of version 5's moving pedestrian tracks of 20 steps or more on the holdout split
+#: held one (steps of 3.9-4.3 m/s between steps of 1.1-1.3), none of the 10 real ones (their largest
+#: change 0.077). Below :data:`MAX_STEP`, so no window was dropped for them.
+PEDESTRIAN_JUMP = 0.1
+#: steps over which a removed jump is given back: positions after it are shifted back by the jump,
+#: less 1/``JUMP_RAMP`` of it each step, so the track rejoins SUMO's after 2 s at about 0.15 m/s of
+#: extra speed instead of at once
+JUMP_RAMP = 20
+
+
+def smooth_pedestrian_jumps(position: np.ndarray, valid: np.ndarray, kinds: Sequence[str]) -> np.ndarray:
+    """``position`` ``[A, S, 2]`` with every pedestrian jump (:data:`PEDESTRIAN_JUMP`) spread over the
+    :data:`JUMP_RAMP` steps after it: the jump's excess over its neighbours' mean step is taken out
+    of the step and given back linearly. Other agents, steps without a valid neighbour on both sides
+    and steps longer than :data:`MAX_STEP` (left to :func:`implausible_steps`, which drops their
+    window) are left as they are."""
+    out = position.copy()
+    ped = np.array([k == "pedestrian" for k in kinds], dtype=bool)
+    if not ped.any() or position.shape[1] < 3:
+        return out
+    step = np.diff(position, axis=1)                                   # [A, S-1, 2]: t -> t+1
+    ok = valid[:, 1:] & valid[:, :-1]
+    both = ok[:, 1:-1] & ok[:, :-2] & ok[:, 2:]                        # steps 1..S-3 with neighbours
+    excess = step[:, 1:-1] - 0.5 * (step[:, :-2] + step[:, 2:])
+    size = np.where(both, np.linalg.norm(excess, axis=-1), 0.0)
+    # a jump's two neighbours differ from their own neighbours by half as much: only the peak counts
+    pad = np.pad(size, ((0, 0), (1, 1)))
+    peak = (size >= pad[:, :-2]) & (size > pad[:, 2:])
+    # longer steps than a pedestrian can make stay as they are: implausible_steps marks them incidents
+    short = np.linalg.norm(step[:, 1:-1], axis=-1) <= MAX_STEP["pedestrian"]
+    jump = both & ped[:, None] & peak & short & (size > PEDESTRIAN_JUMP)
+    agents, at = np.nonzero(jump)
+    s = position.shape[1]
+    for i, k in zip(agents, at + 1):                                  # step k: position k -> k + 1
+        after = np.arange(k + 1, s)
+        share = np.clip(1.0 - (after - (k + 1)) / JUMP_RAMP, 0.0, 1.0)
+        out[i, after] -= share[:, None] * excess[i, k - 1]
+    return np.where(valid[..., None], out, position)
+
+
 def simulate(net: Path, routes: List[Path], duration: float, seed: int, log: Path,
-             imperfection: Optional[float] = None) -> Tracks:
+             imperfection: Optional[float] = None, runner_share: float = 0.0,
+             runner_speeds: Tuple[float, float] = (3.0, 6.0)) -> Tracks:
     """Run SUMO through libsumo and read every state; SUMO's messages go to ``log``.
     ``imperfection``: the car-following model's driver imperfection ``sigma`` for every vehicle
-    (Krauss' random dawdling; SUMO's default 0.5), ``None`` keeps SUMO's."""
+    (Krauss' random dawdling; SUMO's default 0.5), ``None`` keeps SUMO's. ``runner_share``: the
+    chance that a pedestrian, as it sets off, is a runner, whose top speed is drawn uniformly from
+    ``runner_speeds`` (m/s; SUMO's walkers then move at about 0.9x it; every other pedestrian keeps
+    SUMO's walking speed, 1.2-1.5 m/s). Drawn from ``seed``, so a run is reproducible."""
+    if not 0.0 <= runner_share <= 1.0:
+        raise ValueError(f"runner_share must lie in [0, 1], got {runner_share}")
+    lo, hi = runner_speeds
+    if not 0.0 < lo <= hi:
+        raise ValueError(f"runner_speeds must be (low, high) with 0 < low <= high, got {runner_speeds}")
     with output_to(log):
-        tracks = _simulate(net, routes, duration, seed, log, imperfection)
+        tracks = _simulate(net, routes, duration, seed, log, imperfection, runner_share, (lo, hi))
     tracks.warnings = count_warnings(log)
     return tracks
 
 
 def _simulate(net: Path, routes: List[Path], duration: float, seed: int, log: Path,
-              imperfection: Optional[float]) -> Tracks:
+              imperfection: Optional[float], runner_share: float, runner_speeds: Tuple[float, float]) -> Tracks:
     traci = import_libsumo()
+    runners = np.random.default_rng([seed, 6])     # its own stream: no other draw moves
     from libsumo import constants as tc
 
     cmd = [str(sumo_home() / "bin" / "sumo"), "-n", str(net), "-r", ",".join(map(str, routes)),
@@ -195,6 +248,8 @@ def _simulate(net: Path, routes: List[Path], duration: float, seed: int, log: Pa
                 lengths.append(traci.vehicle.getLength(vid))
             for pid in traci.simulation.getDepartedPersonIDList():
                 traci.person.subscribe(pid, variables)
+                if runner_share and runners.random() < runner_share:
+                    traci.person.setSpeed(pid, float(runners.uniform(*runner_speeds)))
                 index[pid] = len(kinds)
                 kinds.append("pedestrian")
                 lengths.append(0.0)
@@ -231,6 +286,7 @@ def _simulate(net: Path, routes: List[Path], duration: float, seed: int, log: Pa
     incident = np.zeros((n, steps), dtype=bool)
     for i, s in incidents:
         incident[i, s] = True
+    position = smooth_pedestrian_jumps(position, valid, kinds)
     incident |= implausible_steps(position, valid, kinds)
     return Tracks(ids=list(index), object_type=kinds, position=position, heading=head, velocity=velocity,
                   valid=valid, incident=incident, warnings=Counter())
