@@ -250,3 +250,36 @@ def test_pedestrian_jumps_are_spread_out_and_nothing_else_moves():
     valid[0, 40] = False
     out = smooth_pedestrian_jumps(position, valid, kinds)
     np.testing.assert_array_equal(out[0], position[0])
+
+
+def test_track_roughness_against_brute_force():
+    """``sim stats``' track roughness: the RMS step-vector change of each track, by brute force over
+    its consecutive valid steps, moving and standing tracks and types apart, gaps skipped."""
+    from ffinet_pyg.data.av2_reader import OBJECT_TYPES
+    from ffinet_pyg.sim.stats import track_roughness
+
+    rng = np.random.default_rng(4)
+    s = 110
+    t = np.arange(s, dtype=float)[:, None]
+    walk = np.hstack([0.13 * t, 0.02 * t]) + rng.normal(0, 0.01, (s, 2))
+    stand = np.full((s, 2), 3.0) + rng.normal(0, 0.005, (s, 2))
+    jump = walk.copy()
+    jump[60:] += [0.25, 0.0]
+    pos = np.stack([walk, stand, jump, walk])
+    valid = np.ones((4, s), bool)
+    valid[3, 30:35] = False                                        # a gap: no triple across it
+    types = np.array([OBJECT_TYPES.index(k) for k in ("pedestrian", "pedestrian", "pedestrian", "vehicle")])
+    out = track_roughness(pos, valid, types)
+
+    def brute(p, v, moving):
+        changes = []
+        for k in range(1, s - 1):
+            if v[k - 1] and v[k] and v[k + 1] and (not moving or np.linalg.norm(p[k + 1] - p[k]) / 0.1 > 0.5):
+                changes.append(np.linalg.norm((p[k + 1] - p[k]) - (p[k] - p[k - 1])))
+        return np.sqrt(np.mean(np.square(changes))), max(changes)
+
+    np.testing.assert_allclose(out["rough_pedestrian_moving"], [brute(walk, valid[0], True)[0], brute(jump, valid[2], True)[0]])
+    np.testing.assert_allclose(out["rough_pedestrian_standing"], [brute(stand, valid[1], False)[0]])
+    np.testing.assert_allclose(out["rough_vehicle_moving"], [brute(walk, valid[3], True)[0]])
+    assert out["jump_pedestrian_moving"][1] > 0.2 > out["jump_pedestrian_moving"][0]
+    assert out["rough_vehicle_standing"] == []

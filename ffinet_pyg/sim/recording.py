@@ -60,13 +60,11 @@ class RecordingRules:
     riderless_bicycles: float = 2.0
     standing_pedestrians: float = 3.0
     #: factor on ``position_noise`` for pedestrian tracks (v1-v5: 1, the same noise for every type).
-    #: Real pedestrian tracks are twice as smooth as one noise for all made them: the RMS change of a
-    #: track's step vector from one step to the next is 0.013-0.014 m for the 10 moving pedestrians of
-    #: the three shared real scenes and 0.006 for the 4 standing ones, against 0.024 and 0.021 on version
-    #: 5's holdout split (and 0.006 for a still pedestrian needs the noise at 0.3x; SUMO's own walking
-    #: adds about 0.012 to moving ones). With the same noise as vehicles, a pedestrian's last step
-    #: predicted its future worse than its mean step over the last second, the reverse of the real
-    #: scenes (docs/simulator.md, "pedestrian tracks")
+    #: ``sim stats``' track roughness (the RMS change of a track's step vector from one step to the
+    #: next): the 3 standing pedestrians of the shared real scenes 0.0045-0.0075 m, version 5's 0.021;
+    #: the moving ones 0.013 on ``av2-more`` (5 tracks) and 0.023 in Austin (4), version 5's 0.024.
+    #: SUMO's own walking gives a moving pedestrian about 0.012, so a standing one's 0.006 needs 0.3x
+    #: the noise; version 6: 0.0062 standing, 0.013 moving (docs/simulator.md, "Version 6")
     pedestrian_noise: float = 0.3
 
 

@@ -34,6 +34,13 @@ DT = 0.1                  # s between steps (10 Hz)
 MOVING_SPEED = 1.0        # m/s: a step faster than this counts as moving (heading rates)
 STATIONARY_RADIUS = 1.0   # m: a track whose positions stay this close to their mean is stationary
 JITTER_STEPS = 10         # steps a stationary track's jitter is measured over
+#: track roughness: the RMS change of a track's step vector from one step to the next (m), over
+#: tracks of at least this many consecutive-step triples; a track moves where its median step speed
+#: exceeds ROUGH_MOVING (m/s), and is then measured over the triples whose last step does
+ROUGH_MIN_TRIPLES, ROUGH_MOVING = 20, 0.5
+#: m: a step change this large is a jump (10 m/s^2 at 10 Hz), which no walker makes
+JUMP_CHANGE = 0.1
+ROUGH_TYPES = ("vehicle", "pedestrian")
 LANE_POINTS = 10          # the paper config's centerline points a segment
 
 
@@ -98,6 +105,8 @@ def scene_stats(scenario_dir: Path) -> Dict:
     r = np.clip(np.hypot(c, s), 1e-12, 1.0)
     heading_spread = np.degrees(np.sqrt(-2 * np.log(r)))[still]
 
+    rough = track_roughness(pos, valid, scen.object_type)
+
     types = {OBJECT_TYPES[t]: int((scen.object_type == t).sum()) for t in np.unique(scen.object_type)}
     cats = {CATEGORIES[c]: int((scen.category == c).sum()) for c in np.unique(scen.category) if 0 <= c < 4}
     return {
@@ -106,7 +115,34 @@ def scene_stats(scenario_dir: Path) -> Dict:
         "lanes": int(lanes.num_lanes), "lane_nodes": int(lanes.num_lanes * (LANE_POINTS - 1)),
         "track_length": n_obs.tolist(), "speed": speed.tolist(), "accel": accel.tolist(),
         "heading_rate": heading_rate.tolist(), "jitter": jitter.tolist(), "jitter_ac1": jitter_ac1.tolist(), "jitter_step": jitter_step.tolist(), "heading_spread": heading_spread.tolist(),
+        **rough,
     }
+
+
+def track_roughness(pos: np.ndarray, valid: np.ndarray, object_type: np.ndarray) -> Dict[str, List[float]]:
+    """Per track of each of :data:`ROUGH_TYPES`, moving and standing apart: the RMS change of the
+    step vector between consecutive steps (m; a tracker's high-frequency noise, or a simulator's
+    jumps), and the largest one, keyed ``rough_<type>_<moving|standing>`` and ``jump_<type>_<...>``."""
+    d = np.diff(pos, axis=1)                                               # [N, S-1, 2]
+    pair = valid[:, 1:] & valid[:, :-1]
+    change = np.linalg.norm(np.diff(d, axis=1), axis=-1)                   # [N, S-2]
+    triple = pair[:, 1:] & pair[:, :-1]
+    speed = np.where(pair, np.linalg.norm(d, axis=-1) / DT, np.nan)
+    with np.errstate(all="ignore"):
+        median_speed = np.nanmedian(np.where(pair.any(1, keepdims=True), speed, 0.0), axis=1)
+    moving = median_speed > ROUGH_MOVING
+    use = np.where(moving[:, None], triple & (speed[:, 1:] > ROUGH_MOVING), triple)
+    count = use.sum(1)
+    rms = np.sqrt((np.where(use, change, 0.0) ** 2).sum(1) / np.maximum(count, 1))
+    top = np.where(use, change, 0.0).max(1) if change.shape[1] else np.zeros(len(pos))
+    enough = (triple.sum(1) >= ROUGH_MIN_TRIPLES) & (count >= ROUGH_MIN_TRIPLES // 2)
+    out: Dict[str, List[float]] = {}
+    for name in ROUGH_TYPES:
+        of_type = enough & (object_type == OBJECT_TYPES.index(name))
+        for label, m in (("moving", moving), ("standing", ~moving)):
+            out[f"rough_{name}_{label}"] = rms[of_type & m].tolist()
+            out[f"jump_{name}_{label}"] = top[of_type & m].tolist()
+    return out
 
 
 def _dist(values: Sequence[float]) -> Optional[Dict[str, float]]:
@@ -116,6 +152,11 @@ def _dist(values: Sequence[float]) -> Optional[Dict[str, float]]:
         return None
     p10, p50, p90 = np.percentile(v, [10, 50, 90])
     return {"median": float(p50), "p10": float(p10), "p90": float(p90), "mean": float(v.mean()), "n": int(len(v))}
+
+
+def _share(values: Sequence[float], above: float) -> Optional[float]:
+    v = np.asarray(values, dtype=float)
+    return float((v > above).mean()) if len(v) else None
 
 
 def dataset_stats(root: Path, max_scenes: Optional[int] = None, progress: bool = False) -> Dict:
@@ -153,6 +194,8 @@ def dataset_stats(root: Path, max_scenes: Optional[int] = None, progress: bool =
         "stationary_jitter_m": _dist(cat("jitter")), "stationary_jitter_step_correlation": _dist(cat("jitter_ac1")),
         "stationary_jitter_step_m": _dist(cat("jitter_step")),
         "stationary_heading_spread_deg": _dist(cat("heading_spread")),
+        **{f"track_roughness_{t}_{m}_m": _dist(cat(f"rough_{t}_{m}")) for t in ROUGH_TYPES for m in ("moving", "standing")},
+        **{f"jump_share_{t}_{m}": _share(cat(f"jump_{t}_{m}"), JUMP_CHANGE) for t in ROUGH_TYPES for m in ("moving", "standing")},
         "lanes_per_scene": _dist([s["lanes"] for s in scenes]),
         "lane_nodes_per_scene": _dist([s["lane_nodes"] for s in scenes]),
         "futures": summarise(futures),
@@ -176,6 +219,7 @@ ROWS = (  # (label, key, digits)
     ("stationary jitter, step to step (m)", "stationary_jitter_step_m", 3),
     ("stationary jitter, lag-1 correlation", "stationary_jitter_step_correlation", 2),
     ("stationary heading spread (deg)", "stationary_heading_spread_deg", 2),
+    *((f"{t} track roughness, {m} (m)", f"track_roughness_{t}_{m}_m", 4) for t in ROUGH_TYPES for m in ("moving", "standing")),
     ("lane segments / scene", "lanes_per_scene", 0),
     (f"lane nodes / scene ({LANE_POINTS - 1} a segment)", "lane_nodes_per_scene", 0),
 )
@@ -193,6 +237,10 @@ def format_stats(results: List[Dict]) -> str:
     """A side-by-side table: medians with 10th-90th percentiles, means per scene for counts."""
     names = [f"{name} ({r['scenes']} scenes)" for name, r in zip(root_labels([r["root"] for r in results]), results)]
     rows = [[label] + [_fmt(r[key], digits) for r in results] for label, key, digits in ROWS]
+    for t in ROUGH_TYPES:
+        for m in ("moving", "standing"):
+            rows.append([f"{t} tracks with a jump, {m}"] + ["-" if r.get(f"jump_share_{t}_{m}") is None
+                                                           else f"{100 * r[f'jump_share_{t}_{m}']:.1f} %" for r in results])
     rows.append(["scenes with an AV track"] + [f"{100 * r['av_share']:.0f} %" for r in results])
     rows.append(["stationary objects / scene"] + [f"{r['stationary_per_scene']:.1f}" for r in results])
     for c in CATEGORIES:

@@ -156,9 +156,9 @@ def implausible_steps(position: np.ndarray, valid: np.ndarray, kinds: Sequence[s
 #: m per 0.1 s step, squared: a pedestrian's step vector that differs from the mean of its two
 #: neighbours by more than this (10 m/s^2) is a jump of SUMO's, not a walk. SUMO moves a person
 #: forward by 0.2-0.9 m in one step where its walk passes from a sidewalk to a walking area or a
-#: crossing: 12 % of version 5's moving pedestrian tracks of 20 steps or more on the holdout split
-#: held one (steps of 3.9-4.3 m/s between steps of 1.1-1.3), none of the 10 real ones (their largest
-#: change 0.077). Below :data:`MAX_STEP`, so no window was dropped for them.
+#: crossing: 12.5 % of version 5's moving pedestrian tracks on the holdout split held one (steps of
+#: 3.9-4.3 m/s between steps of 1.1-1.3; ``sim stats``, "tracks with a jump"), none of the real
+#: ones. Below :data:`MAX_STEP`, so no window was dropped for them.
 PEDESTRIAN_JUMP = 0.1
 #: steps over which a removed jump is given back: positions after it are shifted back by the jump,
 #: less 1/``JUMP_RAMP`` of it each step, so the track rejoins SUMO's after 2 s at about 0.15 m/s of
