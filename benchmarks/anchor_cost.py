@@ -36,8 +36,10 @@ BASELINE = dict(current_fusion="none", use_feedback=False, use_future_interactio
 
 
 def main(argv=None) -> int:
+    from ffinet_pyg.main import DEFAULT_DATA   # the main job's data, named by the generator version
+
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data-root", default="data/sumo-v6", help="default: the main job's data (the JSON: version 5's)")
+    ap.add_argument("--data-root", default=str(DEFAULT_DATA), help=f"default: the main job's data, {DEFAULT_DATA} (the JSON: version 5's)")
     ap.add_argument("--split", default="train")
     ap.add_argument("--batches", type=int, default=12)
     ap.add_argument("--batch-size", type=int, default=16)

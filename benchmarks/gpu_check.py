@@ -1,7 +1,7 @@
 """CUDA check of the paper's model: forward and backward on a batch of 32 scenes, scenes/s, peak GPU
 memory, and the time split per module. One short call (about a minute after set-up):
 
-    python benchmarks/gpu_check.py --out benchmarks/results/gpu_check.json [--data data/sumo-v2] [--amp off bf16 fp16]
+    python benchmarks/gpu_check.py --out benchmarks/results/gpu_check.json [--data data/sumo-v6] [--amp off bf16 fp16]
 
 Scenes come from ``--data``/``--split`` (the main job's default data) when it exists, else from
 Argoverse 2-size synthetic scenes written on the spot (so the check needs nothing but the
@@ -98,9 +98,11 @@ def peak_memory_mib(device: torch.device) -> float:
 
 
 def main(argv=None) -> int:
+    from ffinet_pyg.main import DEFAULT_DATA   # the main job's data, named by the generator version
+
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default="benchmarks/results/gpu_check.json")
-    parser.add_argument("--data", default="data/sumo-v2")
+    parser.add_argument("--data", default=str(DEFAULT_DATA), help=f"a generated data root (default: the main job's, {DEFAULT_DATA})")
     parser.add_argument("--split", default="val")
     parser.add_argument("--batch", type=int, default=32)
     parser.add_argument("--steps", type=int, default=10)

@@ -2,7 +2,7 @@
 and what the scene cache costs on disk.
 
     python benchmarks/train_throughput.py --out benchmarks/results/train_throughput.json
-        [--data data/sumo-v2] [--split val] [--scenes 128] [--configs cpu paper] [--amp off bf16]
+        [--data data/sumo-v6] [--split val] [--scenes 128] [--configs cpu paper] [--amp off bf16]
         [--workers 0 1] [--steps 8]
 
 For each config (``cpu``: the main job's preset of the checkout measured, ``ffinet_pyg.main.CPU_PRESET``
@@ -166,9 +166,11 @@ def one_run(root: Path, cache: Path, split: str, name: str, amp: str, workers: i
 
 
 def main() -> None:
+    from ffinet_pyg.main import DEFAULT_DATA   # the main job's data, named by the generator version
+
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default="benchmarks/results/train_throughput.json")
-    parser.add_argument("--data", default="data/sumo-v2", help="a generated data root (the main job's default)")
+    parser.add_argument("--data", default=str(DEFAULT_DATA), help=f"a generated data root (default: the main job's, {DEFAULT_DATA})")
     parser.add_argument("--split", default="val")
     parser.add_argument("--scenes", type=int, default=128)
     parser.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))

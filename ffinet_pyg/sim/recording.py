@@ -118,7 +118,8 @@ def tracker_noise(position: np.ndarray, heading: np.ndarray, valid: np.ndarray, 
     (their velocity is still the smoothed difference of their positions)."""
     n, s = valid.shape
     noise = tracker_error(rng, (n, s, 2), rules.position_noise, rules.noise_correlation, rules.noise_smoothing)
-    noise *= np.where(np.array([t == "pedestrian" for t in object_type], dtype=bool), rules.pedestrian_noise, 1.0)[:, None, None]
+    pedestrian = np.array([t == "pedestrian" for t in object_type], dtype=bool)
+    noise *= np.where(pedestrian, rules.pedestrian_noise, 1.0)[:, None, None]
     noise[exact] = 0.0
     pos = np.where(valid[..., None], position + noise, 0.0)
     headed = np.array([t in HEADED for t in object_type], dtype=bool) & ~exact
