@@ -48,12 +48,17 @@ def set_rng_state(state: Dict) -> None:
 
 
 def save_checkpoint(path: PathLike, *, model: torch.nn.Module, optimizer: Optional[torch.optim.Optimizer],
-                    config: FFINetConfig, epoch: int, step: int, extra: Optional[Dict] = None) -> None:
-    """Write a checkpoint atomically (temp file + rename): a crash leaves the old one intact."""
+                    config: FFINetConfig, epoch: int, step: int, extra: Optional[Dict] = None,
+                    train_model: Optional[torch.nn.Module] = None) -> None:
+    """Write a checkpoint atomically (temp file + rename): a crash leaves the old one intact.
+    ``model`` holds the weights to evaluate; ``train_model``, where given, the ones training goes
+    on from, when they differ (a weight average, ``config.ema_decay``: ``model`` is the average)."""
     state = {"format": FORMAT, "version": VERSION, "model": model.state_dict(),
              "optimizer": optimizer.state_dict() if optimizer is not None else None,
              "config": config.to_dict(), "epoch": int(epoch), "step": int(step), "rng": rng_state(),
              "extra": extra or {}}
+    if train_model is not None:
+        state["train_model"] = train_model.state_dict()
     atomic_torch_save(state, path)
 
 
@@ -85,10 +90,11 @@ def config_differences(a: FFINetConfig, b: FFINetConfig, fields=None):
     return {k: (da[k], db[k]) for k in names if da[k] != db[k]}
 
 
-def load_model_state(model: torch.nn.Module, state: Dict, path: PathLike) -> None:
-    """Load a checkpoint's weights, turning a key or shape mismatch into one clear sentence."""
+def load_model_state(model: torch.nn.Module, state: Dict, path: PathLike, key: str = "model") -> None:
+    """Load a checkpoint's weights (``key``: ``model``, the ones to evaluate, or ``train_model``),
+    turning a key or shape mismatch into one clear sentence."""
     own = model.state_dict()
-    theirs = state["model"]
+    theirs = state[key]
     missing = sorted(set(own) - set(theirs))
     unexpected = sorted(set(theirs) - set(own))
     shapes = sorted(k for k in set(own) & set(theirs) if own[k].shape != theirs[k].shape)

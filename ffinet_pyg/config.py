@@ -244,6 +244,13 @@ class FFINetConfig:
     #: planned epoch at ``lr_decayed``; under a time budget the plan is the epochs that fit,
     #: judged again before every epoch (``train.geometric_lr``).
     lr_schedule: str = "step"
+    #: exponential moving average of the weights (Polyak averaging), per optimiser step:
+    #: :math:`\bar\theta \leftarrow \beta_n \bar\theta + (1 - \beta_n)\,\theta` with
+    #: :math:`\beta_n = \min(\beta, (1 + n) / (10 + n))` after step :math:`n`, so that a short run
+    #: averages its last tenth or so of steps and a long one the last :math:`1 / (1 - \beta)`. The
+    #: average is what is validated, selected and written as a checkpoint's ``model``; training
+    #: goes on from the raw weights (``train_model`` in ``last.pt``). 0: off (paper: no average).
+    ema_decay: float = 0.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -258,6 +265,7 @@ class FFINetConfig:
         need(self.lane_points >= 2, f"lane_points must be >= 2, got {self.lane_points}")
         need(self.lr_schedule in ("step", "geometric"),
              f"lr_schedule must be 'step' or 'geometric', got {self.lr_schedule!r}")
+        need(0.0 <= self.ema_decay < 1.0, f"ema_decay must be in [0, 1) (0: off), got {self.ema_decay}")
         need(self.trajectory_points == 0 or self.trajectory_points >= 3,
              f"trajectory_points must be 0 (step vectors) or at least 3, got {self.trajectory_points}")
         need(self.trajectory_anchor in TRAJECTORY_ANCHORS,
@@ -407,7 +415,7 @@ PAPER_FAITHFUL: Dict[str, Any] = dict(
     predictor_input_norm=False,
     lane_relative=False, use_object_type=False, cls_loss="max_margin", joint_weight=0.0,
     mode_ranking="probability", heading_window=1, trajectory_points=0, trajectory_anchor="none",
-    kinematic_start=0,
+    kinematic_start=0, ema_decay=0.0,
 )
 
 #: What a checkpoint written before these fields existed was trained with.

@@ -33,6 +33,7 @@ from typing import Dict, List, Optional, Tuple
 import torch
 from torch.nn.parallel import DistributedDataParallel
 
+from .averaging import WeightAverage
 from .checkpoint import (CheckpointError, config_differences, load_checkpoint, load_model_state, save_checkpoint,
                          set_rng_state)
 from .cli import (add_config_args, add_speed_args, add_threads_arg, add_workers_arg, config_from_args,
@@ -184,8 +185,11 @@ class Trainer:
         torch.manual_seed(self.cfg.seed)
         self.model = FFINet(self.cfg).to(self.device)
         self.optimizer = make_optimizer(self.model, self.cfg)
+        #: the weight average (``cfg.ema_decay``): validated, selected and checkpointed as ``model``
+        self.ema: Optional[WeightAverage] = None
         if state is not None:
-            load_model_state(self.model, state, self.out / "last.pt")
+            averaged = "train_model" in state
+            load_model_state(self.model, state, self.out / "last.pt", "train_model" if averaged else "model")
             self.optimizer.load_state_dict(state["optimizer"])
             set_rng_state(state["rng"])
             self.start_epoch, self.step = state["epoch"], state["step"]
@@ -197,6 +201,10 @@ class Trainer:
                 # version): forget the recorded best, so that the next epoch writes best.pt again
                 print(f"note: {self.out / 'best.pt'} is missing; the next epoch will write it", flush=True)
                 self.best = None
+        if self.cfg.ema_decay > 0:
+            self.ema = WeightAverage(self.model, self.cfg.ema_decay)
+            if state is not None and "train_model" in state:
+                load_model_state(self.ema.model, state, self.out / "last.pt")
         self.loss_fn = FFINetLoss(self.cfg)
         self.precision = Precision(args.amp, self.device)
         net = (DistributedDataParallel(self.model, device_ids=[self.device] if self.device.type == "cuda"
@@ -336,6 +344,8 @@ class Trainer:
             self.precision.scaler.step(self.optimizer)     # a plain step unless --amp fp16
             self.precision.scaler.update()
             self.step += 1
+            if self.ema is not None:
+                self.ema.update(self.model, self.step)
             batches += 1
             n = int(self.dist.all_sum(torch.tensor(batch.num_graphs, device=self.device)))
             scenes += n
@@ -383,10 +393,15 @@ class Trainer:
             csv.writer(f).writerows(keep)
         os.replace(path.with_suffix(".csv.tmp"), path)
 
+    @property
+    def evaluated_model(self) -> torch.nn.Module:
+        """The weights validated and written as a checkpoint's ``model``: the average, where kept."""
+        return self.ema.model if self.ema is not None else self.model
+
     def _validate(self) -> Dict[str, float]:
         if self.val_loader is None:
             return {}
-        metrics = evaluate_model(self.model, self.val_loader, self.device, progress=not self.args.no_progress,
+        metrics = evaluate_model(self.evaluated_model, self.val_loader, self.device, progress=not self.args.no_progress,
                                  desc="validate", precision=self.precision)
         return {f"val_{k}": v for k, v in metrics.items()}
 
@@ -466,10 +481,11 @@ class Trainer:
                 # best.pt first: last.pt records this epoch as the best, so a kill between the two
                 # writes must leave the new best.pt (and the old last.pt, which redoes this epoch)
                 if improved:
-                    save_checkpoint(self.out / "best.pt", model=self.model, optimizer=None, config=self.cfg,
-                                    epoch=epoch + 1, step=self.step, extra=extra)
-                save_checkpoint(self.out / "last.pt", model=self.model, optimizer=self.optimizer, config=self.cfg,
-                                epoch=epoch + 1, step=self.step, extra=extra)
+                    save_checkpoint(self.out / "best.pt", model=self.evaluated_model, optimizer=None,
+                                    config=self.cfg, epoch=epoch + 1, step=self.step, extra=extra)
+                save_checkpoint(self.out / "last.pt", model=self.evaluated_model, optimizer=self.optimizer,
+                                config=self.cfg, epoch=epoch + 1, step=self.step, extra=extra,
+                                train_model=self.model if self.ema is not None else None)
                 self._write_epoch(row)
                 shown = {k: row[k] for k in ("train_total", "val_brier_minFDE_k6", "val_minFDE_k6", "val_minFDE_k1",
                                              "val_avgMinFDE", "val_actorCR") if k in row}

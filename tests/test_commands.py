@@ -156,8 +156,11 @@ def _weights(path):
 
 
 @pytest.mark.slow
-def test_resume_after_sigkill_equals_uninterrupted_run(data_root, tmp_path):
-    base = ["--data-root", data_root, "--hidden", 32, "--batch-size", 2, "--no-progress"]
+@pytest.mark.parametrize("ema", [0.0, 0.9], ids=["raw", "weight-average"])
+def test_resume_after_sigkill_equals_uninterrupted_run(data_root, tmp_path, ema):
+    """With the weight average on, both the average (``model``) and the weights training goes on
+    from (``train_model``) must come back exactly."""
+    base = ["--data-root", data_root, "--hidden", 32, "--batch-size", 2, "--no-progress", "--ema-decay", ema]
     args = [*base, "--epochs", 3]
     ref = run_module("ffinet_pyg.train", *args, "--out", tmp_path / "ref")
     assert ref.returncode == 0, ref.stderr
@@ -185,9 +188,22 @@ def test_resume_after_sigkill_equals_uninterrupted_run(data_root, tmp_path):
     res = run_module("ffinet_pyg.train", *args, "--out", run, "--resume")
     assert res.returncode == 0, res.stderr
     assert "resuming" in res.stdout
-    a, b = _weights(tmp_path / "ref" / "last.pt"), _weights(run / "last.pt")
-    for k in a:
-        assert torch.equal(a[k], b[k]), k
+    ref_state, state = load_checkpoint(tmp_path / "ref" / "last.pt"), load_checkpoint(run / "last.pt")
+    keys = ["model", "train_model"] if ema else ["model"]
+    assert ("train_model" in state) == bool(ema)
+    for key in keys:
+        a, b = ref_state[key], state[key]
+        for k in a:
+            assert torch.equal(a[k], b[k]), (key, k)
+    if ema:     # the average is what was validated and kept, not the raw weights
+        assert any(not torch.equal(state["model"][k], state["train_model"][k]) for k in state["model"])
+        # best.pt's weights score what its epoch's validation recorded
+        best = load_checkpoint(run / "best.pt")
+        out = tmp_path / "best_eval.json"
+        res = run_module("ffinet_pyg.evaluate", "--data-root", data_root, "--split", "val",
+                         "--checkpoint", run / "best.pt", "--out", out)
+        assert res.returncode == 0, res.stderr
+        assert json.loads(out.read_text())["brier_minFDE_k6"] == pytest.approx(best["extra"]["best"], rel=1e-5)
     assert len(read_csv(run / "metrics.csv")) == 3
     assert [r["total"] for r in read_csv(run / "steps.csv")] == [r["total"] for r in read_csv(tmp_path / "ref" / "steps.csv")]
 
