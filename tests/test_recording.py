@@ -4,8 +4,8 @@
 import numpy as np
 import pytest
 
-from ffinet_pyg.sim.recording import (RecordingRules, ar1_noise, in_sensor_range, parked_objects,
-                                      smoothed_velocity, tracker_noise)
+from ffinet_pyg.sim.recording import (RecordingRules, ar1_noise, birth_lag, birth_transient, in_sensor_range,
+                                      parked_objects, smoothed_velocity, tracker_noise)
 
 
 def test_ar1_noise_has_the_asked_spread_and_step_correlation():
@@ -283,3 +283,92 @@ def test_track_roughness_against_brute_force():
     np.testing.assert_allclose(out["rough_vehicle_moving"], [brute(walk, valid[3], True)[0]])
     assert out["jump_pedestrian_moving"][1] > 0.2 > out["jump_pedestrian_moving"][0]
     assert out["rough_vehicle_standing"] == []
+
+
+def _turning_path(t, speed=10.0, radius=30.0, t_turn=3.0):
+    """Straight along x until ``t_turn``, then a left arc of ``radius``, at constant ``speed``."""
+    t = np.asarray(t, dtype=float)
+    s = speed * t
+    s0 = speed * t_turn
+    a = (s - s0) / radius
+    straight = np.stack([s, np.zeros_like(s)], -1)
+    arc = np.stack([s0 + radius * np.sin(a), radius * (1 - np.cos(a))], -1)
+    return np.where((s <= s0)[..., None], straight, arc)
+
+
+def test_birth_transient_follows_the_true_path_with_the_fitted_lag():
+    rules = RecordingRules()
+    steps = np.arange(110)
+    born = np.array([0, 0, 30, 0, 0])
+    valid = steps[None] >= born[:, None]
+    pos = np.zeros((5, 110, 2))
+    for i in range(5):
+        pos[i] = _turning_path(steps * 0.1, radius=30.0 if i != 1 else 15.0)
+    pos[3] = [4.0, 5.0]                                  # standing: untouched
+    pos[2, :30] = 0.0                                    # not in the simulation before its birth
+    exact = np.array([False, False, False, False, True])  # the AV: exact
+    out = birth_transient(pos, valid, exact, rules)
+    np.testing.assert_array_equal(out[3], pos[3])
+    np.testing.assert_array_equal(out[4], pos[4])
+    # brute force: the true path at t + delta(age), age counted from each track's first observed step
+    for i, r in ((0, 30.0), (1, 15.0), (2, 30.0)):
+        k = steps[valid[i]]
+        lag = birth_lag(k - born[i], rules)
+        want = _turning_path(k * 0.1 + lag, radius=r)
+        # linear interpolation between 1 m steps on the arc: within its sag, L^2 / (8 R)
+        assert np.abs(out[i, valid[i]] - want).max() < 1.0 / (8 * r) + 1e-6
+    # the reported speed: about half at the first step, full by step 5, a 1.1x overshoot, then settled
+    speed = np.linalg.norm(np.diff(out[0], axis=0), axis=-1) / 0.1 / 10.0
+    assert 0.45 < speed[0] < 0.6 and 0.95 < speed[4] < 1.05 and 1.08 < speed[5:10].max() < 1.16
+    assert np.abs(speed[25:] - 1.0).max() < 0.01
+    # a track born at step 30 starts its transient there, from where it was first seen, not before
+    late = np.linalg.norm(np.diff(out[2, 30:], axis=0), axis=-1) / 0.1 / 10.0
+    np.testing.assert_allclose(late[:20], speed[:20], atol=0.02)
+    assert np.linalg.norm(out[2, 30] - pos[2, 30]) < 1e-9
+
+
+def test_birth_transient_off_and_lag_shape():
+    rules = RecordingRules(birth_speed=1.0)
+    pos = np.random.default_rng(0).normal(size=(3, 110, 2))
+    valid = np.ones((3, 110), bool)
+    np.testing.assert_array_equal(birth_transient(pos, valid, np.zeros(3, bool), rules), pos)
+    lag = birth_lag(np.arange(60), RecordingRules())
+    assert lag[0] == 0 and (lag <= 0).all() and lag.min() < -0.08
+    # the speed ratio 1 + delta' starts at birth_speed
+    assert abs(1 + (lag[1] - lag[0]) / 0.1 - RecordingRules().birth_speed) < 0.1
+
+
+def test_track_startup_against_brute_force_and_the_transient():
+    """``sim stats``' track start-up: first-step and peak speed over the settled speed, by brute
+    force, for tracks born at step 0 and later, gaps, types and the AV left out; and the start-up
+    transient of the recording model gives the real scenes' shape (about 0.5 and 1.1)."""
+    from ffinet_pyg.data.av2_reader import OBJECT_TYPES
+    from ffinet_pyg.sim.stats import track_startup
+
+    rng = np.random.default_rng(5)
+    s = 110
+    t = np.arange(s) * 0.1
+    car = _turning_path(t) + rng.normal(0, 0.01, (s, 2))
+    walker = np.stack([1.3 * t, 0.0 * t], -1)
+    slow_car = np.stack([2.0 * t, 0.0 * t], -1)                    # under the vehicle threshold
+    pos = np.stack([car, walker, car, slow_car, car, car])
+    valid = np.ones((6, s), bool)
+    valid[1, :40] = False                                          # born at step 40
+    valid[4, 45] = False                                           # a gap after birth: too short an unbroken start
+    valid[4, :40] = False
+    ids = np.array(["1", "2", "AV", "4", "5", "6"])
+    types = np.array([OBJECT_TYPES.index(k) for k in ("vehicle", "pedestrian", "vehicle", "vehicle", "vehicle", "bus")])
+    out = track_startup(pos, valid, types, ids)
+
+    def brute(p, b):
+        sp = [np.linalg.norm(p[b + k + 1] - p[b + k]) / 0.1 for k in range(20)]
+        settled = np.mean(sp[12:20])
+        return sp[0] / settled, max(sp[4:10]) / settled
+
+    np.testing.assert_allclose([out["startup_first_vehicle"], out["startup_peak_vehicle"]], np.transpose([brute(car, 0)]))
+    np.testing.assert_allclose([out["startup_first_pedestrian"][0], out["startup_peak_pedestrian"][0]], brute(walker, 40))
+    # the recording model's transient, measured the same way
+    tr = birth_transient(pos, valid, ids == "AV", RecordingRules())
+    got = track_startup(tr, valid, types, ids)
+    assert 0.45 < got["startup_first_vehicle"][0] < 0.6 and 1.06 < got["startup_peak_vehicle"][0] < 1.16
+    assert 0.45 < got["startup_first_pedestrian"][0] < 0.6

@@ -205,7 +205,7 @@ def test_main_job_end_to_end(tmp_path, monkeypatch):
 
     data = tmp_path / "data" / f"sumo-v{GENERATOR_VERSION}"
     assert (out / "run" / "best.pt").is_file() and (data / "generation.json").is_file()
-    assert json.loads((data / "generation.json").read_text())["generator"] == GENERATOR_VERSION == 6
+    assert json.loads((data / "generation.json").read_text())["generator"] == GENERATOR_VERSION == 7
 
 
 def _foreign_folder(split_dir, name="user-scene"):

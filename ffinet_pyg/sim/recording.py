@@ -1,4 +1,4 @@
-"""What a recording vehicle's perception would have written: the simulation seen from an ego AV.
+r"""What a recording vehicle's perception would have written: the simulation seen from an ego AV.
 
 Argoverse 2 scenarios are recorded from an autonomous vehicle, and a model learns from what its
 tracker produced, not from the world. :func:`record` turns the agents of one window into that:
@@ -19,6 +19,20 @@ tracker produced, not from the world. :func:`record` turns the agents of one win
   smoother: see the field). Velocities are re-derived from the noisy positions, smoothed over
   ``velocity_window`` steps each side as a tracker's filter does (the real stationary objects
   report speeds of 0.0-0.2 m/s; this package's model reads positions only).
+* **Start-up transient** (:func:`birth_transient`). A tracker starts a track with a velocity
+  estimate below the object's and needs about a second to converge, overshooting on the way:
+  every moving track of the three shared real scenes (26 vehicles, 9 pedestrians, 2026-12-17)
+  reports about half its speed at its first observed step, its full speed 5 steps later, 1.10-1.14x
+  at steps 6-8, and settles within 1.5 s, whether it starts at the scenario's first step or later
+  (``sim stats``, "track start-up"); SUMO's tracks start at full speed. Each track's positions
+  therefore follow its true path with a time lag :math:`\delta(\tau) \le 0` (seconds, at
+  :math:`\tau` seconds after the track's first observed step), the response of a damped
+  second-order filter that starts at ``birth_speed`` times the speed:
+  :math:`\delta(\tau) = -(1 - c)\,e^{-\zeta\omega\tau}\sin(\omega_d\tau)/\omega_d`,
+  :math:`\omega_d = \omega\sqrt{1 - \zeta^2}` (``birth_speed`` :math:`c`, ``birth_omega``
+  :math:`\omega`, ``birth_damping`` :math:`\zeta`, least-squares fitted to the real speed ratios
+  of the first 12 steps: 0.019 RMS). A reported speed is then :math:`(1 + \delta'(\tau))` times the
+  true one, along the true path, turns included; standing objects are unaffected.
 * **Occlusion**: each tracked agent other than the AV and the focal one is, with probability
   ``occlusion``, seen only during one random stretch of the window (parked cars, trucks and
   buildings hide traffic; the real scene has 51 fragments among its 58 tracks).
@@ -66,6 +80,53 @@ class RecordingRules:
     #: SUMO's own walking gives a moving pedestrian about 0.012, so a standing one's 0.006 needs 0.3x
     #: the noise; version 6: 0.0062 standing, 0.013 moving (docs/simulator.md, "Version 6")
     pedestrian_noise: float = 0.3
+    #: the start-up transient (module docstring; v1-v6: none, ``birth_speed = 1``): the speed a
+    #: track reports at its first step as a fraction of the true one, and the filter's natural
+    #: frequency (rad/s) and damping ratio
+    birth_speed: float = 0.44
+    birth_omega: float = 2.5
+    birth_damping: float = 0.65
+
+
+def birth_lag(age: np.ndarray, rules: RecordingRules, dt: float = 0.1) -> np.ndarray:
+    r""":math:`\delta` (seconds, <= 0) at ``age`` steps after a track's first observed step (the
+    module docstring's start-up transient); 0 with ``birth_speed = 1``."""
+    c, om, z = rules.birth_speed, rules.birth_omega, rules.birth_damping
+    if c >= 1.0:
+        return np.zeros(np.shape(age))
+    tau = np.asarray(age, dtype=float) * dt
+    wd = om * np.sqrt(max(1e-12, 1.0 - z * z))
+    lag = -(1.0 - c) * np.exp(-z * om * tau) * np.sin(wd * tau) / wd
+    return np.minimum(lag, 0.0)     # its positive lobe (under 0.01 s) is left out: no lead
+
+
+def birth_transient(position: np.ndarray, valid: np.ndarray, exact: np.ndarray, rules: RecordingRules,
+                    dt: float = 0.1) -> np.ndarray:
+    """``position [N, S, 2]`` as a starting tracker reports it: at each observed step after a
+    track's first, the true position :func:`birth_lag` seconds earlier (linear between steps; before
+    the first observed step, back along the first observed step vector). Rows where ``exact`` (the
+    AV) and rows with no observed step are returned as given."""
+    n, s = valid.shape
+    if n == 0 or rules.birth_speed >= 1.0:
+        return position.copy()
+    first = np.argmax(valid, 1)                                             # [N]
+    steps = np.arange(s)[None]
+    age = steps - first[:, None]
+    apply = (age >= 0) & valid & (valid.any(1) & ~exact)[:, None]
+    f = steps + np.where(apply, birth_lag(np.clip(age, 0, None), rules, dt) / dt, 0.0)   # fractional step
+    lo = np.floor(f).astype(int)
+    u = f - lo
+    rows = np.arange(n)[:, None]
+    nxt = np.clip(lo + 1, 0, s - 1)
+    inside = lo >= first[:, None]
+    # the first observed step vector, zero where the track has no second step
+    second = np.clip(first + 1, 0, s - 1)
+    has_second = valid[np.arange(n), second] & (second > first)
+    v0 = np.where(has_second[:, None], position[np.arange(n), second] - position[np.arange(n), first], 0.0)
+    interp = (1.0 - u)[..., None] * position[rows, np.clip(lo, 0, s - 1)] + u[..., None] * position[rows, nxt]
+    back = position[np.arange(n), first][:, None] + (f - first[:, None])[..., None] * v0[:, None]
+    out = np.where(inside[..., None], interp, back)
+    return np.where(apply[..., None], out, position)
 
 
 def ar1_noise(rng: np.random.Generator, shape: Tuple[int, ...], sigma: float, rho: float) -> np.ndarray:
@@ -114,9 +175,11 @@ def smoothed_velocity(position: np.ndarray, valid: np.ndarray, window: int, dt: 
 
 def tracker_noise(position: np.ndarray, heading: np.ndarray, valid: np.ndarray, object_type: Sequence[str],
                   exact: np.ndarray, rng: np.random.Generator, rules: RecordingRules):
-    """Noisy ``(position, heading, velocity)`` of the tracks; rows where ``exact`` stay as given
-    (their velocity is still the smoothed difference of their positions)."""
+    """Noisy ``(position, heading, velocity)`` of the tracks, each with the start-up transient
+    (:func:`birth_transient`) under the noise; rows where ``exact`` stay as given (their velocity
+    is still the smoothed difference of their positions)."""
     n, s = valid.shape
+    position = birth_transient(position, valid, exact, rules)
     noise = tracker_error(rng, (n, s, 2), rules.position_noise, rules.noise_correlation, rules.noise_smoothing)
     pedestrian = np.array([t == "pedestrian" for t in object_type], dtype=bool)
     noise *= np.where(pedestrian, rules.pedestrian_noise, 1.0)[:, None, None]

@@ -39,8 +39,9 @@ WINDOW = OBSERVED + FUTURE
 #: (2: ego AV, sensor range, tracker noise, parked objects, lane widths; 3: ``generate.GeneratorRules``:
 #: junctions 1.5x farther apart, turning ratios, maps cropped 40 m around the AV; 4: junctions 2x
 #: farther apart, a fifth of the networks random layouts, evaluation splits from 6 networks a 300 scenes;
-#: 5: speed limits of 25-40 km/h instead of 40-60; 6: pedestrian tracks without SUMO's jumps and with 0.3x the tracker noise)
-GENERATOR_VERSION = 6
+#: 5: speed limits of 25-40 km/h instead of 40-60; 6: pedestrian tracks without SUMO's jumps and with 0.3x the tracker noise;
+#: 7: the tracker's start-up transient, ``recording.birth_transient``)
+GENERATOR_VERSION = 7
 
 
 @dataclass

@@ -42,6 +42,12 @@ ROUGH_MIN_TRIPLES, ROUGH_MOVING = 20, 0.5
 JUMP_CHANGE = 0.1
 ROUGH_TYPES = ("vehicle", "pedestrian")
 LANE_POINTS = 10          # the paper config's centerline points a segment
+#: track start-up: a track's step speed at its first observed step, and the highest over steps
+#: STARTUP_PEAK, each over its settled speed (the mean of steps STARTUP_SETTLED), for tracks observed
+#: without a gap for their first STARTUP_SETTLED.stop + 1 steps and settled above STARTUP_MOVING
+#: m/s of their type (a tracker's convergence after it starts a track; recording.birth_transient)
+STARTUP_PEAK, STARTUP_SETTLED = slice(4, 10), slice(12, 20)
+STARTUP_MOVING = {"vehicle": 4.0, "pedestrian": 0.5}
 
 
 class StatsError(ValueError):
@@ -106,6 +112,7 @@ def scene_stats(scenario_dir: Path) -> Dict:
     heading_spread = np.degrees(np.sqrt(-2 * np.log(r)))[still]
 
     rough = track_roughness(pos, valid, scen.object_type)
+    startup = track_startup(pos, valid, scen.object_type, scen.track_id)
 
     types = {OBJECT_TYPES[t]: int((scen.object_type == t).sum()) for t in np.unique(scen.object_type)}
     cats = {CATEGORIES[c]: int((scen.category == c).sum()) for c in np.unique(scen.category) if 0 <= c < 4}
@@ -115,8 +122,34 @@ def scene_stats(scenario_dir: Path) -> Dict:
         "lanes": int(lanes.num_lanes), "lane_nodes": int(lanes.num_lanes * (LANE_POINTS - 1)),
         "track_length": n_obs.tolist(), "speed": speed.tolist(), "accel": accel.tolist(),
         "heading_rate": heading_rate.tolist(), "jitter": jitter.tolist(), "jitter_ac1": jitter_ac1.tolist(), "jitter_step": jitter_step.tolist(), "heading_spread": heading_spread.tolist(),
-        **rough,
+        **rough, **startup,
     }
+
+
+def track_startup(pos: np.ndarray, valid: np.ndarray, object_type: np.ndarray,
+                  track_id: Optional[np.ndarray] = None) -> Dict[str, List[float]]:
+    """Per moving track of each type of :data:`STARTUP_MOVING` (the AV, ``track_id == "AV"``, left
+    out): its step speed at its first observed step and the peak over :data:`STARTUP_PEAK`, over its
+    settled speed, keyed ``startup_first_<type>`` and ``startup_peak_<type>``."""
+    n, s = valid.shape
+    need = STARTUP_SETTLED.stop + 1
+    out: Dict[str, List[float]] = {f"startup_{k}_{t}": [] for t in STARTUP_MOVING for k in ("first", "peak")}
+    if n == 0 or s < need:
+        return out
+    first = np.argmax(valid, 1)
+    idx = np.clip(first[:, None] + np.arange(need)[None], 0, s - 1)            # [N, need]
+    rows = np.arange(n)[:, None]
+    ok = valid.any(1) & (first + need <= s) & valid[rows, idx].all(1)
+    if track_id is not None:
+        ok &= np.asarray(track_id) != "AV"
+    p = pos[rows, idx]
+    speed = np.linalg.norm(np.diff(p, axis=1), axis=-1) / DT                   # [N, need - 1]
+    settled = speed[:, STARTUP_SETTLED].mean(1)
+    for name, v_min in STARTUP_MOVING.items():
+        m = ok & (object_type == OBJECT_TYPES.index(name)) & (settled > v_min)
+        out[f"startup_first_{name}"] = (speed[m, 0] / settled[m]).tolist()
+        out[f"startup_peak_{name}"] = (speed[m, STARTUP_PEAK].max(1) / settled[m]).tolist()
+    return out
 
 
 def track_roughness(pos: np.ndarray, valid: np.ndarray, object_type: np.ndarray) -> Dict[str, List[float]]:
@@ -195,6 +228,7 @@ def dataset_stats(root: Path, max_scenes: Optional[int] = None, progress: bool =
         "stationary_jitter_step_m": _dist(cat("jitter_step")),
         "stationary_heading_spread_deg": _dist(cat("heading_spread")),
         **{f"track_roughness_{t}_{m}_m": _dist(cat(f"rough_{t}_{m}")) for t in ROUGH_TYPES for m in ("moving", "standing")},
+        **{f"startup_{k}_{t}": _dist(cat(f"startup_{k}_{t}")) for t in STARTUP_MOVING for k in ("first", "peak")},
         **{f"jump_share_{t}_{m}": _share(cat(f"jump_{t}_{m}"), JUMP_CHANGE) for t in ROUGH_TYPES for m in ("moving", "standing")},
         "lanes_per_scene": _dist([s["lanes"] for s in scenes]),
         "lane_nodes_per_scene": _dist([s["lane_nodes"] for s in scenes]),
@@ -220,6 +254,8 @@ ROWS = (  # (label, key, digits)
     ("stationary jitter, lag-1 correlation", "stationary_jitter_step_correlation", 2),
     ("stationary heading spread (deg)", "stationary_heading_spread_deg", 2),
     *((f"{t} track roughness, {m} (m)", f"track_roughness_{t}_{m}_m", 4) for t in ROUGH_TYPES for m in ("moving", "standing")),
+    *((f"{t} track start-up, {label} / settled speed", f"startup_{k}_{t}", 2)
+      for t in STARTUP_MOVING for k, label in (("first", "first step"), ("peak", "peak, steps 4-9"))),
     ("lane segments / scene", "lanes_per_scene", 0),
     (f"lane nodes / scene ({LANE_POINTS - 1} a segment)", "lane_nodes_per_scene", 0),
 )
