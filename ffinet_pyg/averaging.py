@@ -18,7 +18,7 @@ checkpoint's ``model`` (``config.FFINetConfig.ema_decay``).
 from __future__ import annotations
 
 import copy
-from typing import Dict
+from typing import Dict, List, Optional, Tuple
 
 import torch
 from torch import Tensor, nn
@@ -39,27 +39,31 @@ class WeightAverage:
         self.model = copy.deepcopy(model)
         self.model.requires_grad_(False)
         self.model.eval()
+        self._source: Optional[nn.Module] = None
+        self._floats: Tuple[List[Tensor], List[Tensor]] = ([], [])
+        self._others: List[Tuple[Tensor, Tensor]] = []
 
-    def _pairs(self, model: nn.Module):
-        mine = dict(self.model.named_parameters())
-        mine.update(self.model.named_buffers())
-        theirs = dict(model.named_parameters())
-        theirs.update(model.named_buffers())
-        return [(mine[k], theirs[k]) for k in mine]
+    def _pair_with(self, model: nn.Module) -> None:
+        """Match the average's tensors to ``model``'s by name, once per source model (their tensors
+        are updated in place by the optimiser and by ``load_state_dict``, so the pairs stay valid)."""
+        mine = {**dict(self.model.named_parameters()), **dict(self.model.named_buffers())}
+        theirs = {**dict(model.named_parameters()), **dict(model.named_buffers())}
+        floats = [(a, theirs[k]) for k, a in mine.items() if a.is_floating_point()]
+        self._floats = ([a for a, _ in floats], [b for _, b in floats])
+        self._others = [(a, theirs[k]) for k, a in mine.items() if not a.is_floating_point()]
+        self._source = model
 
     @torch.no_grad()
     def update(self, model: nn.Module, step: int) -> None:
         """Fold in ``model``'s weights after optimiser step ``step`` (1-based)."""
-        w = 1.0 - ema_factor(self.decay, step)
-        avg, new = [], []
-        for a, b in self._pairs(model):
-            if a.is_floating_point():
-                avg.append(a)
-                new.append(b.detach().to(a.dtype))
-            else:
-                a.copy_(b)
+        if model is not self._source:
+            self._pair_with(model)
+        avg, new = self._floats
         if avg:
-            torch._foreach_lerp_(avg, new, w)
+            torch._foreach_lerp_(avg, [b.detach().to(a.dtype) for a, b in zip(avg, new)],
+                                 1.0 - ema_factor(self.decay, step))
+        for a, b in self._others:                 # integer buffers (counters) are copied
+            a.copy_(b)
 
     def state_dict(self) -> Dict[str, Tensor]:
         return self.model.state_dict()

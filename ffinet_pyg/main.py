@@ -1,8 +1,8 @@
 """The main job: ``python -m ffinet_pyg.main [ROOT]``.
 
 With no ROOT it works on the embedded default data: SUMO-simulated traffic written as Argoverse 2
-scenarios under ``data/sumo-v6`` (named by the generator version; generated on first use: 3,000
-training, 300 validation and 300 holdout scenarios, seed 0, a few minutes). It then preprocesses the scenes, trains FFINet with a
+scenarios under ``data/sumo-v<N>``, N the generator version (:data:`DEFAULT_DATA`; generated on first
+use: 3,000 training, 300 validation and 300 holdout scenarios, seed 0, a few minutes). It then preprocesses the scenes, trains FFINet with a
 CPU-sized config for a bounded time (``--minutes``, default 14), keeps the checkpoint of best
 validation brier-minFDE(6), and reports it on the **holdout** split, which nothing was selected or
 tuned on, beside every non-learned baseline (constant velocity, lane following, six lane paths;

@@ -116,15 +116,16 @@ def birth_transient(position: np.ndarray, valid: np.ndarray, exact: np.ndarray, 
     f = steps + np.where(apply, birth_lag(np.clip(age, 0, None), rules, dt) / dt, 0.0)   # fractional step
     lo = np.floor(f).astype(int)
     u = f - lo
-    rows = np.arange(n)[:, None]
+    r = np.arange(n)
+    rows = r[:, None]
     nxt = np.clip(lo + 1, 0, s - 1)
     inside = lo >= first[:, None]
     # the first observed step vector, zero where the track has no second step
     second = np.clip(first + 1, 0, s - 1)
-    has_second = valid[np.arange(n), second] & (second > first)
-    v0 = np.where(has_second[:, None], position[np.arange(n), second] - position[np.arange(n), first], 0.0)
+    start = position[r, first]                                               # [N, 2]
+    v0 = np.where((valid[r, second] & (second > first))[:, None], position[r, second] - start, 0.0)
     interp = (1.0 - u)[..., None] * position[rows, np.clip(lo, 0, s - 1)] + u[..., None] * position[rows, nxt]
-    back = position[np.arange(n), first][:, None] + (f - first[:, None])[..., None] * v0[:, None]
+    back = start[:, None] + (f - first[:, None])[..., None] * v0[:, None]
     out = np.where(inside[..., None], interp, back)
     return np.where(apply[..., None], out, position)
 
