@@ -115,6 +115,17 @@ def constant_velocity_scene(agent, num_steps: int, factor: float = 1.0, velocity
     return scene + agent.pos[:, None]
 
 
+def constant_velocity_modes(velocity: Tensor, num_steps: int, num_modes: int) -> Tensor:
+    """``[N, K, T_p, 2]`` (agent frame): what :class:`LanePaths` gives an agent without a lane,
+    constant velocity at ``velocity [N, 2]`` metres a step (agent frame), then at each of the
+    :data:`SPEED_FACTORS` times it."""
+    if not 1 <= num_modes <= MAX_LANE_PATH_MODES:
+        raise ValueError(f"lane-paths gives 1 to {MAX_LANE_PATH_MODES} modes, not {num_modes}")
+    factors = torch.tensor((1.0,) + SPEED_FACTORS, device=velocity.device, dtype=velocity.dtype)[:num_modes]
+    t = torch.arange(1, num_steps + 1, device=velocity.device, dtype=velocity.dtype)
+    return factors[None, :, None, None] * t[None, None, :, None] * velocity[:, None, None, :]
+
+
 class ConstantVelocity(nn.Module):
     """Extrapolates each agent's last observed step vector (agent frame) for ``T_p`` steps.
 

@@ -179,6 +179,12 @@ class FFINetConfig:
     #: its gait: walked at its last step, the lane-path heuristic is 0.3 m worse at K = 6 on
     #: simulated holdout pedestrians, and constant velocity 0.6 m)
     pedestrian_anchor_window: int = 10
+    #: the window leaves out a track's first this many steps, W_i = min(window, max(1, age_i - S)):
+    #: a tracker starts a track at about half its speed and settles within 1.5 s, so the mean over
+    #: a young track's steps lags it (a pedestrian starting to walk most of all; on simulated
+    #: validation pedestrians at most 1.5 s old, constant velocity at the last step is 1.07 m off
+    #: where the last second's mean is 1.23). 0: no limit (``docs/measurements.md``)
+    anchor_startup_steps: int = 15
     #: object types that match no lane, in the lane baselines and the lane-path anchor: their
     #: anchors are constant velocity and its speed variants. Pedestrians walk beside roads and
     #: across bike lanes without following a centre line; on real maps 5 of 10 matched a lane
@@ -251,6 +257,12 @@ class FFINetConfig:
     #: average is what is validated, selected and written as a checkpoint's ``model``; training
     #: goes on from the raw weights (``train_model`` in ``last.pt``). 0: off (paper: no average).
     ema_decay: float = 0.0
+    #: young-track augmentation (training only, ``ffinet_pyg/augment.py``): each training agent
+    #: other than the focal one, with this probability, keeps only its last L history step vectors,
+    #: L uniform in 1 .. ``young_track_steps`` (at least its anchor window unless it is of the
+    #: ``off_lane_types``), as if its track had begun then. 0: off (paper: no augmentation).
+    young_track_rate: float = 0.2
+    young_track_steps: int = 15
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -266,10 +278,17 @@ class FFINetConfig:
         need(self.lr_schedule in ("step", "geometric"),
              f"lr_schedule must be 'step' or 'geometric', got {self.lr_schedule!r}")
         need(0.0 <= self.ema_decay < 1.0, f"ema_decay must be in [0, 1) (0: off), got {self.ema_decay}")
+        need(0.0 <= self.young_track_rate <= 1.0,
+             f"young_track_rate must be in [0, 1] (0: off), got {self.young_track_rate}")
+        need(1 <= self.young_track_steps < self.num_hist_steps,
+             f"young_track_steps must be in 1 .. {self.num_hist_steps - 1} (history step vectors kept), "
+             f"got {self.young_track_steps}")
         need(self.trajectory_points == 0 or self.trajectory_points >= 3,
              f"trajectory_points must be 0 (step vectors) or at least 3, got {self.trajectory_points}")
         need(self.trajectory_anchor in TRAJECTORY_ANCHORS,
              f"trajectory_anchor must be one of {TRAJECTORY_ANCHORS}, got {self.trajectory_anchor!r}")
+        need(self.anchor_startup_steps >= 0,
+             f"anchor_startup_steps must be >= 0 (history steps; 0: no limit), got {self.anchor_startup_steps}")
         need(self.kinematic_start >= 0, f"kinematic_start must be >= 0 (future steps; 0: off), got {self.kinematic_start}")
         if self.trajectory_anchor == "lane_paths":
             need(self.num_modes <= 6, f"trajectory_anchor 'lane_paths' gives at most 6 modes, got num_modes "
@@ -415,8 +434,8 @@ PAPER_FAITHFUL: Dict[str, Any] = dict(
     predictor_input_norm=False,
     lane_relative=False, use_object_type=False, cls_loss="max_margin", joint_weight=0.0,
     mode_ranking="probability", heading_window=1, trajectory_points=0, trajectory_anchor="none",
-    kinematic_start=0, ema_decay=0.0,
+    kinematic_start=0, ema_decay=0.0, young_track_rate=0.0,
 )
 
 #: What a checkpoint written before these fields existed was trained with.
-LEGACY_VALUES: Dict[str, Any] = dict(PAPER_FAITHFUL, lane_neighbor_filter=False, off_lane_types=())
+LEGACY_VALUES: Dict[str, Any] = dict(PAPER_FAITHFUL, lane_neighbor_filter=False, off_lane_types=(), anchor_startup_steps=0)

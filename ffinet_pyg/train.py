@@ -34,6 +34,7 @@ import torch
 from torch.nn.parallel import DistributedDataParallel
 
 from .averaging import WeightAverage
+from .augment import cut_histories
 from .checkpoint import (CheckpointError, config_differences, load_checkpoint, load_model_state, save_checkpoint,
                          set_rng_state)
 from .cli import (add_config_args, add_speed_args, add_threads_arg, add_workers_arg, config_from_args,
@@ -328,6 +329,7 @@ class Trainer:
                    disable=not self.dist.is_main or self.args.no_progress, dynamic_ncols=True)
         for batch in bar:
             batch = batch.to(self.device, non_blocking=True)
+            cut_histories(batch, self.cfg)                       # young_track_rate: 0 does nothing
             with self.precision.autocast():
                 out = self.net(batch)
             part = self.loss_fn.partial(out.float(), batch)      # losses in float32 whatever --amp

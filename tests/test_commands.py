@@ -214,7 +214,10 @@ def test_resume_after_sigkill_equals_uninterrupted_run(data_root, tmp_path, ema)
 
 @pytest.mark.slow
 def test_ddp_two_processes_match_one_process(data_root, tmp_path):
-    args = ["--data-root", data_root, "--epochs", 1, "--device", "cpu", "--val-split", "none", *SMALL]
+    # young-track augmentation draws from each process's generator over its own share of the batch,
+    # so it cuts other agents with two processes than with one: off here, where the sums are compared
+    args = ["--data-root", data_root, "--epochs", 1, "--device", "cpu", "--val-split", "none", *SMALL,
+            "--young-track-rate", 0]
     one = run_module("ffinet_pyg.train", *args, "--out", tmp_path / "one")
     assert one.returncode == 0, one.stderr
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore")
@@ -570,3 +573,37 @@ def test_min_epochs_makes_every_epoch_the_planned_number_of_batches(data_root, t
     res = run_module("ffinet_pyg.train", *args, "--out", tmp_path / "whole")
     assert res.returncode == 0, res.stderr
     assert len(read_csv(tmp_path / "whole" / "steps.csv")) == 24
+
+
+@pytest.mark.parametrize("rate", [0.2, 0.0])
+def test_training_cuts_young_tracks_and_validation_never_does(data_root, tmp_path, monkeypatch, rate):
+    """``young_track_rate`` reaches the training steps (the default cuts agents in every epoch) and
+    nothing else: validation batches keep their histories."""
+    from ffinet_pyg import augment, train
+
+    cut, seen = [], []
+    real = augment.cut_histories
+
+    def counting(batch, cfg):
+        n = real(batch, cfg)
+        cut.append(n)
+        return n
+
+    real_forward = train.FFINet.forward
+
+    def watching(self, data):
+        if not self.training:
+            seen.append(int(data["agent"].x_mask.sum()))
+        return real_forward(self, data)
+
+    monkeypatch.setattr(train, "cut_histories", counting)
+    monkeypatch.setattr(train.FFINet, "forward", watching)
+    run = tmp_path / "run"
+    code = train.main(["--data-root", str(data_root), "--out", str(run), "--epochs", "2", *SMALL,
+                       "--young-track-rate", str(rate)])
+    assert code == 0
+    assert len(cut) == 4                                   # 2 epochs of 2 batches
+    assert (sum(cut) > 0) == (rate > 0)
+    # validation after each of the 2 epochs sees the same val split with the same observed steps
+    # (a random cut would differ between them)
+    assert len(seen) >= 2 and len(seen) % 2 == 0 and seen[:len(seen) // 2] == seen[len(seen) // 2:]

@@ -54,7 +54,7 @@ def test_model_with_zero_residual_heads_forecasts_the_anchor(sample_dir, points)
     assert PAPER_FAITHFUL["trajectory_anchor"] == "none"
     cfg = FFINetConfig(hidden=16, actor_channels=(8, 16, 16), lane_encoder_layers=1, l2l_layers=1,
                        trajectory_points=points, trajectory_anchor="constant_velocity", anchor_window=5,
-                       pedestrian_anchor_window=5,
+                       pedestrian_anchor_window=5, anchor_startup_steps=0,
                        kinematic_start=0)
     data = process_scene(sample_dir, cfg)
     torch.manual_seed(0)
@@ -125,7 +125,7 @@ def test_model_with_zero_residual_heads_forecasts_the_lane_paths(sample_dir, poi
 
     cfg = FFINetConfig(hidden=16, actor_channels=(8, 16, 16), lane_encoder_layers=1, l2l_layers=1,
                        trajectory_points=points, trajectory_anchor="lane_paths", anchor_window=5,
-                       pedestrian_anchor_window=5,
+                       pedestrian_anchor_window=5, anchor_startup_steps=0,
                        kinematic_start=0)
     data = process_scene(sample_dir, cfg)
     torch.manual_seed(0)
@@ -241,7 +241,7 @@ def test_pedestrians_take_their_own_window():
     from ffinet_pyg.data.av2_reader import OBJECT_TYPES
 
     cfg = FFINetConfig(anchor_window=1, pedestrian_anchor_window=10)
-    agent = {"x": torch.zeros(3, 49, 2),
+    agent = {"x": torch.zeros(3, 49, 2), "x_mask": torch.ones(3, 49, dtype=torch.bool),   # whole tracks
              "object_type": torch.tensor([OBJECT_TYPES.index(t) for t in ("vehicle", "pedestrian", "cyclist")])}
 
     class Store(dict):

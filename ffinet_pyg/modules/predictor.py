@@ -35,7 +35,8 @@ own constant-velocity rollout (:func:`constant_velocity_anchor`),
 the mean of the last :math:`W_i` observed step vectors in the agent frame (zero for an agent seen
 at the current step only): :math:`W_i` = ``anchor_window`` (1: the last step, the velocity constant
 velocity extrapolates), or ``pedestrian_anchor_window`` (10) for a pedestrian, whose step vectors
-swing with its gait (:func:`anchor_windows`). The heads then learn how agents *depart* from
+swing with its gait, and never more than the track's age less ``anchor_startup_steps`` (15; at
+least 1), since a tracker's first 1.5 s of a track under-report its speed (:func:`anchor_windows`). The heads then learn how agents *depart* from
 their kinematics; an agent whose features say little keeps its own speed and course instead of the
 average behaviour of the training data. Linear in :math:`t`, the rollout lies in the B-spline's
 span, so the function class is unchanged.
@@ -123,13 +124,29 @@ def constant_velocity_anchor(x: Tensor, x_mask: Tensor, num_future_steps: int,
     return t[None, :, None] * v[:, None, :]
 
 
+def track_age(x_mask: Tensor) -> Tensor:
+    """``[N]`` long: history steps since each agent's first observed step vector (``x_mask [N, T-1]``;
+    0: none observed). A track of age at most 15 began at most 1.5 s before the current step."""
+    steps = x_mask.size(1)
+    none = torch.full((x_mask.size(0),), steps, dtype=torch.long, device=x_mask.device)
+    first = torch.where(x_mask.any(1), x_mask.float().argmax(1), none)
+    return steps - first
+
+
 def anchor_windows(agent, cfg) -> Tensor:
-    """``[N]``: the steps averaged into each agent's anchor velocity: ``cfg.pedestrian_anchor_window``
-    for pedestrians (their step vectors swing with their gait), ``cfg.anchor_window`` for the rest."""
+    r"""``[N]``: the steps averaged into each agent's anchor velocity, :math:`W_i =
+    \min(W, \max(1, \mathrm{age}_i - S))`: :math:`W` is ``cfg.pedestrian_anchor_window`` for
+    pedestrians (their step vectors swing with their gait), ``cfg.anchor_window`` for the rest;
+    :math:`S` = ``cfg.anchor_startup_steps`` keeps the window off a track's first :math:`S` steps
+    (:func:`track_age`), where a tracker's start-up transient under-reports the speed, so a young
+    track's anchor takes its last step vector (0: no such limit)."""
     n = agent.x.size(0)
     out = torch.full((n,), cfg.anchor_window, dtype=torch.long, device=agent.x.device)
     if "object_type" in agent:
         out[agent.object_type == OBJECT_TYPES.index("pedestrian")] = cfg.pedestrian_anchor_window
+    startup = getattr(cfg, "anchor_startup_steps", 0)
+    if startup > 0:
+        out = torch.minimum(out, (track_age(agent.x_mask) - startup).clamp(min=1))
     return out
 
 
