@@ -10,7 +10,7 @@ wrong (``docs/measurements.md``, "young tracks").
 :func:`cut_histories` turns, with probability ``young_track_rate``, each training agent other than
 the focal one into a young track: it keeps only its last :math:`L` history step vectors
 :math:`\mathbf{z}^t_i, a^t_i` (:math:`t > T - 1 - L`), :math:`L` drawn uniformly from
-:math:`L^{\min}_i, \dots,` ``young_track_steps``, and clears the rest of
+:math:`1, \dots,` ``young_track_steps`` (15), and clears the rest of
 :math:`[\mathbf{z}^t_i, a^t_i]` as if the agent had not been seen then. Its current position,
 heading, future and edges stay as they are: only what the history encoder and the anchor read
 changes. An agent whose observed history is already that short is left alone. The focal agent is

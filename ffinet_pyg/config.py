@@ -259,8 +259,9 @@ class FFINetConfig:
     ema_decay: float = 0.0
     #: young-track augmentation (training only, ``ffinet_pyg/augment.py``): each training agent
     #: other than the focal one, with this probability, keeps only its last L history step vectors,
-    #: L uniform in 1 .. ``young_track_steps`` (at least its anchor window unless it is of the
-    #: ``off_lane_types``), as if its track had begun then. 0: off (paper: no augmentation).
+    #: L uniform in 1 .. ``young_track_steps``, as if its track had begun then (an agent whose anchor
+    #: window is longer than one step only if it is of the ``off_lane_types``, whose anchors are
+    #: remade). 0: off (paper: no augmentation).
     young_track_rate: float = 0.2
     young_track_steps: int = 15
     seed: int = 0
