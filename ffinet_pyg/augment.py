@@ -46,6 +46,11 @@ from .modules.predictor import anchor_windows, constant_velocity_anchor, track_a
 FOCAL_CATEGORY = FOCAL_TRACK
 
 
+def off_lane(agent, cfg: FFINetConfig) -> Tensor:
+    """``[N]`` bool: agents of the ``off_lane_types``, whose lane-path anchor is constant velocity."""
+    return torch.isin(agent.object_type, object_type_indices(cfg.off_lane_types).to(agent.object_type.device))
+
+
 def young_track_lengths(agent, cfg: FFINetConfig) -> Tensor:
     """``[N]`` long: the history step vectors each agent keeps, drawn from torch's global generator
     (module docstring); 0 for an agent left as it is."""
@@ -54,12 +59,11 @@ def young_track_lengths(agent, cfg: FFINetConfig) -> Tensor:
     device = x_mask.device
     hi = min(cfg.young_track_steps, steps)
     windows = anchor_windows(agent, cfg)
-    off = torch.isin(agent.object_type, object_type_indices(cfg.off_lane_types).to(device))
     draw = 1 + torch.floor(torch.rand(n, device=device) * hi).long()
     pick = torch.rand(n, device=device) < cfg.young_track_rate
     if "category" in agent:
         pick &= agent.category != FOCAL_CATEGORY
-    pick &= (off | (windows <= 1)) & (track_age(x_mask) > draw)
+    pick &= (off_lane(agent, cfg) | (windows <= 1)) & (track_age(x_mask) > draw)
     return torch.where(pick, draw, torch.zeros_like(draw))
 
 
@@ -82,7 +86,7 @@ def cut_histories(batch, cfg: FFINetConfig) -> int:
     agent.x = agent.x.masked_fill(hidden.unsqueeze(-1), 0.0)
     if "lane_anchor" in agent and cfg.trajectory_anchor == "lane_paths":
         # only off-lane agents' windows can reach past a cut (young_track_lengths): remake theirs
-        redo = cut & torch.isin(agent.object_type, object_type_indices(cfg.off_lane_types).to(cut.device))
+        redo = cut & off_lane(agent, cfg)
         if bool(redo.any()):
             windows = anchor_windows(agent, cfg)                    # of the cut histories
             velocity = constant_velocity_anchor(agent.x[redo], agent.x_mask[redo], 1, windows[redo])[:, 0]

@@ -36,9 +36,9 @@ the mean of the last :math:`W_i` observed step vectors in the agent frame (zero 
 at the current step only): :math:`W_i` = ``anchor_window`` (1: the last step, the velocity constant
 velocity extrapolates), or ``pedestrian_anchor_window`` (10) for a pedestrian, whose step vectors
 swing with its gait, and never more than the track's age less ``anchor_startup_steps`` (15; at
-least 1), since a tracker's first 1.5 s of a track under-report its speed (:func:`anchor_windows`). The heads then learn how agents *depart* from
-their kinematics; an agent whose features say little keeps its own speed and course instead of the
-average behaviour of the training data. Linear in :math:`t`, the rollout lies in the B-spline's
+least 1), since a tracker's first 1.5 s of a track under-report its speed (:func:`anchor_windows`).
+The heads then learn how agents *depart* from their kinematics; an agent whose features say little
+keeps its own speed and course instead of the average behaviour of the training data. Linear in :math:`t`, the rollout lies in the B-spline's
 span, so the function class is unchanged.
 
 With ``trajectory_anchor = "lane_paths"`` mode :math:`k` is a residual on the :math:`k`-th lane
@@ -144,9 +144,8 @@ def anchor_windows(agent, cfg) -> Tensor:
     out = torch.full((n,), cfg.anchor_window, dtype=torch.long, device=agent.x.device)
     if "object_type" in agent:
         out[agent.object_type == OBJECT_TYPES.index("pedestrian")] = cfg.pedestrian_anchor_window
-    startup = getattr(cfg, "anchor_startup_steps", 0)
-    if startup > 0:
-        out = torch.minimum(out, (track_age(agent.x_mask) - startup).clamp(min=1))
+    if cfg.anchor_startup_steps > 0:
+        out = torch.minimum(out, (track_age(agent.x_mask) - cfg.anchor_startup_steps).clamp(min=1))
     return out
 
 
