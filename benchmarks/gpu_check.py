@@ -1,7 +1,7 @@
 """CUDA check of the paper's model: forward and backward on a batch of 32 scenes, scenes/s, peak GPU
 memory, and the time split per module. One short call (about a minute after set-up):
 
-    python benchmarks/gpu_check.py --out benchmarks/results/gpu_check.json [--data data/sumo-v7] [--amp off bf16 fp16]
+    python benchmarks/gpu_check.py --out benchmarks/results/gpu_check.json [--data data/sumo-v8] [--amp off bf16 fp16]
 
 Scenes come from ``--data``/``--split`` (the main job's default data) when it exists, else from
 Argoverse 2-size synthetic scenes written on the spot (so the check needs nothing but the

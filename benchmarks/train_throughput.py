@@ -2,7 +2,7 @@
 and what the scene cache costs on disk.
 
     python benchmarks/train_throughput.py --out benchmarks/results/train_throughput.json
-        [--data data/sumo-v7] [--split val] [--scenes 128] [--configs cpu paper] [--amp off bf16]
+        [--data data/sumo-v8] [--split val] [--scenes 128] [--configs cpu paper] [--amp off bf16]
         [--workers 0 1] [--steps 8]
 
 For each config (``cpu``: the main job's preset of the checkout measured, ``ffinet_pyg.main.CPU_PRESET``

@@ -372,3 +372,36 @@ def test_track_startup_against_brute_force_and_the_transient():
     got = track_startup(tr, valid, types, ids)
     assert 0.45 < got["startup_first_vehicle"][0] < 0.6 and 1.06 < got["startup_peak_vehicle"][0] < 1.16
     assert 0.45 < got["startup_first_pedestrian"][0] < 0.6
+
+
+def test_vehicle_turns_on_circular_arcs():
+    """``sim stats``' vehicle turns: a car driving a quarter circle of radius R at v peaks at v^2 / R of
+    lateral acceleration and turns at v; a car that drives straight, one that turns by less than 45
+    degrees, a pedestrian on the same arc and a car too slow to count give no turn; a gap splits no chord."""
+    from ffinet_pyg.data.av2_reader import OBJECT_TYPES
+    from ffinet_pyg.sim.stats import vehicle_turns
+
+    s, dt = 110, 0.1
+
+    def arc(v, radius, start, sweep):
+        """Straight at v, a circular turn of ``sweep`` radians from step ``start``, then straight again."""
+        pos, heading, p = [], 0.0, np.zeros(2)
+        turn_steps = sweep * radius / (v * dt)
+        for k in range(s):
+            pos.append(p.copy())
+            rate = v / radius if start <= k < start + turn_steps else 0.0
+            heading += rate * dt
+            p = p + v * dt * np.array([np.cos(heading), np.sin(heading)])
+        return np.array(pos)
+
+    v, radius = 6.0, 12.0
+    car = arc(v, radius, 30, np.pi / 2)
+    pos = np.stack([car, arc(v, radius, 30, 0.0), arc(v, radius, 30, np.radians(30)), car, arc(2.5, 4.0, 30, np.pi / 2), car])
+    types = np.array([OBJECT_TYPES.index(k) for k in ("vehicle", "vehicle", "vehicle", "pedestrian", "vehicle", "vehicle")])
+    valid = np.ones((6, s), bool)
+    valid[5, 10] = False                                           # a gap well before the turn
+    out = vehicle_turns(pos, valid, types)
+    assert len(out["turn_lateral_accel"]) == 2                     # the first car and its gapped copy
+    for a, sp in zip(out["turn_lateral_accel"], out["turn_speed"]):
+        assert abs(a - v * v / radius) < 0.03 * v * v / radius
+        assert abs(sp - v) < 0.05 * v

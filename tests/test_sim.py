@@ -205,7 +205,7 @@ def test_main_job_end_to_end(tmp_path, monkeypatch):
 
     data = tmp_path / "data" / f"sumo-v{GENERATOR_VERSION}"
     assert (out / "run" / "best.pt").is_file() and (data / "generation.json").is_file()
-    assert json.loads((data / "generation.json").read_text())["generator"] == GENERATOR_VERSION == 7
+    assert json.loads((data / "generation.json").read_text())["generator"] == GENERATOR_VERSION == 8
 
 
 def _foreign_folder(split_dir, name="user-scene"):
@@ -408,3 +408,53 @@ def test_runners_share_and_speed(tmp_path):
     for kw in ({"runner_share": 1.5}, {"runner_share": -0.1}, {"runner_speeds": (5.0, 4.0)}, {"runner_speeds": (0.0, 4.0)}):
         with pytest.raises(ValueError, match="runner_"):
             simulate(net, routes, 10.0, 7, tmp_path / "sumo.log", **kw)
+
+
+def test_turn_lateral_accel_caps_junction_turns(tmp_path):
+    """Version 8's knob, read back from SUMO's network file after each of the three network steps
+    (netgenerate, the bend, the light thinning): the cap is recorded, and every turning connection
+    through a junction is slower under 3 m/s^2 than under SUMO's 5.5, about as sqrt(3 / 5.5)."""
+    import math
+    import xml.etree.ElementTree as ET
+
+    from ffinet_pyg.sim.network import SUMO_TURN_LATERAL_ACCEL, bend_network, generate_network, thin_traffic_lights
+
+    def turn_speeds(path):
+        """{internal lane id: speed} of the vehicle connections that turn by more than 45 degrees."""
+        out = {}
+        for edge in ET.parse(path).getroot().iter("edge"):
+            if edge.get("function") != "internal":
+                continue
+            for lane in edge.iter("lane"):
+                if "pedestrian" in (lane.get("allow") or ""):
+                    continue
+                pts = np.array([[float(v) for v in p.split(",")[:2]] for p in lane.get("shape").split()])
+                if len(pts) < 3:
+                    continue
+                d = np.diff(pts, axis=0)
+                heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+                if abs(heading[-1] - heading[0]) > math.radians(45):
+                    out[lane.get("id")] = float(lane.get("speed"))
+        return out
+
+    speeds = {}
+    for accel in (SUMO_TURN_LATERAL_ACCEL, 3.0):
+        net = tmp_path / f"net-{accel}.net.xml"
+        generate_network(net, np.random.default_rng(3), 2.0, (1.0, 0.0, 0.0), speed_limits=(11.0, 11.0),
+                         turn_lateral_accel=accel)
+        assert float(ET.parse(net).getroot().get("limitTurnSpeed")) == accel
+        work = tmp_path / f"work-{accel}"
+        work.mkdir()
+        assert bend_network(net, np.random.default_rng(1), work, accel)["bent"]
+        assert float(ET.parse(net).getroot().get("limitTurnSpeed")) == accel
+        thin_traffic_lights(net, np.random.default_rng(1), 0.0, accel)
+        assert float(ET.parse(net).getroot().get("limitTurnSpeed")) == accel
+        speeds[accel] = turn_speeds(net)
+    fast, slow = speeds[SUMO_TURN_LATERAL_ACCEL], speeds[3.0]
+    assert len(fast) >= 10 and fast.keys() == slow.keys()
+    ratio = np.array([slow[k] / fast[k] for k in fast])
+    assert (ratio <= 1.0 + 1e-9).all()
+    assert abs(float(np.median(ratio)) - math.sqrt(3.0 / SUMO_TURN_LATERAL_ACCEL)) < 0.05
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="turn_lateral_accel"):
+            generate_network(tmp_path / "bad.net.xml", np.random.default_rng(0), 1.0, None, turn_lateral_accel=bad)

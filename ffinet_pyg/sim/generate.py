@@ -117,6 +117,12 @@ class GeneratorRules:
     runner_share: float = 0.0
     #: m/s: a runner's top speed, drawn uniformly (SUMO's walking model then moves it at about 0.9x)
     runner_speeds: Tuple[float, float] = (3.0, 6.0)
+    #: m/s^2: the most mean lateral acceleration SUMO lets a vehicle hold through a junction: each
+    #: connection's speed is capped at sqrt(this x its radius) (``netgenerate`` / ``netconvert
+    #: --junctions.limit-turn-speed``; v1-v7: SUMO's 5.5). With 5.5, turning vehicles of version 7
+    #: peaked at 6.0 m/s^2 (median; p90 7.8) and 7 % of vehicles above 8 m/s turned within 6 s;
+    #: urban drivers turn at about half that (docs/simulator.md, "Version 8")
+    turn_lateral_accel: float = 3.0
 
 
 def run_job(out: str, split: str, job: int, seed: int, count: int, rules: Optional[Dict] = None) -> JobResult:
@@ -140,11 +146,12 @@ def run_job(out: str, split: str, job: int, seed: int, count: int, rules: Option
         work = Path(tmp)
         net = work / "net.net.xml"
         info = generate_network(net, rng, gen.block_scale, gen.layout_weights, gen.speed_limits,
-                                gen.tls_guess_threshold)
+                                gen.tls_guess_threshold, gen.turn_lateral_accel)
         if rng.random() < 0.75:                  # most real roads curve somewhere
-            info.update(bend_network(net, rng, work))
+            info.update(bend_network(net, rng, work, gen.turn_lateral_accel))
         if gen.traffic_light_share < 1.0:
-            info.update(thin_traffic_lights(net, np.random.default_rng(rng.integers(1 << 62)), gen.traffic_light_share))
+            info.update(thin_traffic_lights(net, np.random.default_rng(rng.integers(1 << 62)), gen.traffic_light_share,
+                                            gen.turn_lateral_accel))
         road = parse_network(net, default_width=info["lane_width"])
         routes = make_routes(net, work, rng, duration, density=float(rng.uniform(0.5, 1.3)) * gen.demand_scale,
                              turn_ratios=gen.turn_ratios)

@@ -44,10 +44,21 @@ def sumo_home() -> Path:
     return Path(sumo.SUMO_HOME)
 
 
+#: m/s^2: SUMO's own cap on the mean lateral acceleration through a junction
+#: (``--junctions.limit-turn-speed``), which generator versions 1-7 kept
+SUMO_TURN_LATERAL_ACCEL = 5.5
+
+
+def _check_turn_accel(value: float) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ValueError(f"turn_lateral_accel must be a positive number of m/s^2; got {value!r}")
+
+
 def generate_network(out: Path, rng: np.random.Generator, block_scale: float = 1.0,
                      layout_weights: Optional[Sequence[float]] = None,
                      speed_limits: Sequence[float] = (11.0, 16.7),
-                     tls_guess_threshold: float = 250 / 3.6) -> Dict:
+                     tls_guess_threshold: float = 250 / 3.6,
+                     turn_lateral_accel: float = SUMO_TURN_LATERAL_ACCEL) -> Dict:
     """Run ``netgenerate`` with a layout drawn from ``rng``; returns what was chosen.
     ``block_scale`` multiplies the distances between junctions (grid spacing 80-160 m, random
     networks' 60-160 m edges, spider rings 60-110 m apart at 1); ``layout_weights`` are the relative
@@ -55,10 +66,13 @@ def generate_network(out: Path, rng: np.random.Generator, block_scale: float = 1
     ``speed_limits`` (m/s) bound the network's speed limit, drawn uniformly once per network (the
     default is versions 1-4's; ``generate.GeneratorRules`` holds the current version's);
     ``netgenerate`` puts a traffic light on a junction whose incoming lanes' speed limits sum to at
-    least ``tls_guess_threshold`` m/s (SUMO's default, 250 km/h), so lower limits also mean fewer lights."""
+    least ``tls_guess_threshold`` m/s (SUMO's default, 250 km/h), so lower limits also mean fewer lights;
+    ``turn_lateral_accel`` (m/s^2) caps each connection's speed through a junction so that its mean
+    lateral acceleration stays below it (``--junctions.limit-turn-speed``; SUMO's default 5.5)."""
     lo, hi = (float(v) for v in speed_limits)
     if not tls_guess_threshold > 0:
         raise ValueError(f"tls_guess_threshold must be positive m/s; got {tls_guess_threshold!r}")
+    _check_turn_accel(turn_lateral_accel)
     if not 0 < lo <= hi:
         raise ValueError(f"speed_limits must be (low, high) m/s with 0 < low <= high; got {tuple(speed_limits)!r}")
     if layout_weights is None:
@@ -75,7 +89,8 @@ def generate_network(out: Path, rng: np.random.Generator, block_scale: float = 1
             "--default.lanewidth", f"{width:.2f}",
             "--sidewalks.guess", "true", "--sidewalks.guess.max-speed", "20", "--crossings.guess", "true",
             "--tls.guess", "true", "--tls.guess.threshold", f"{tls_guess_threshold:.2f}",
-            "--seed", str(int(rng.integers(1 << 30))), "--no-turnarounds", "true", "-o", str(out)]
+            "--seed", str(int(rng.integers(1 << 30))), "--no-turnarounds", "true",
+            "--junctions.limit-turn-speed", f"{turn_lateral_accel:.2f}", "-o", str(out)]
     speed = float(rng.uniform(lo, hi))           # drawn after the seed, as versions 1-4 drew it
     args += ["--default.speed", f"{speed:.2f}"]
     if layout == "grid":
@@ -95,7 +110,8 @@ def generate_network(out: Path, rng: np.random.Generator, block_scale: float = 1
             "speed_limit": round(speed, 2)}
 
 
-def bend_network(net: Path, rng: np.random.Generator, workdir: Path) -> Dict:
+def bend_network(net: Path, rng: np.random.Generator, workdir: Path,
+                 turn_lateral_accel: float = SUMO_TURN_LATERAL_ACCEL) -> Dict:
     r"""Curve a ``netgenerate`` network's straight roads in place: a smooth warp of the plane,
     :math:`(x, y) \mapsto (x + A \sin(k y + \phi_1),\; y + A \sin(k x + \phi_2))`, applied to
     its nodes and to every edge densified to 10 m points, then ``netconvert`` rebuilds lengths,
@@ -103,7 +119,9 @@ def bend_network(net: Path, rng: np.random.Generator, workdir: Path) -> Dict:
     warp is a diffeomorphism (:math:`A k \le 0.25 < 1`): topology, connections and traffic
     lights are kept. With wavelengths of 250-600 m and amplitudes up to 25 m, straight roads
     become curves of a few hundred metres' radius; grid streets stop being parallel. Returns what
-    was drawn; on a netconvert failure the network stays straight (``"bent": False``)."""
+    was drawn; on a netconvert failure the network stays straight (``"bent": False``). The rebuilt
+    internal lanes take ``turn_lateral_accel`` as :func:`generate_network` does."""
+    _check_turn_accel(turn_lateral_accel)
     wavelength = float(rng.uniform(250.0, 600.0))
     k = 2 * math.pi / wavelength
     amp = float(rng.uniform(0.3, 1.0)) * 0.25 / k
@@ -144,7 +162,8 @@ def bend_network(net: Path, rng: np.random.Generator, workdir: Path) -> Dict:
             lane.attrib.pop("shape", None)
     ntree.write(nodes_file)
     etree.write(edges_file)
-    args = [conv, "--node-files", str(nodes_file), "--edge-files", str(edges_file), "-o", str(net)]
+    args = [conv, "--node-files", str(nodes_file), "--edge-files", str(edges_file),
+            "--junctions.limit-turn-speed", f"{turn_lateral_accel:.2f}", "-o", str(net)]
     for kind, flag in (("con", "--connection-files"), ("tll", "--tllogic-files"), ("typ", "--type-files")):
         f = Path(f"{prefix}.{kind}.xml")
         if f.exists():
@@ -159,12 +178,15 @@ def bend_network(net: Path, rng: np.random.Generator, workdir: Path) -> Dict:
     return info
 
 
-def thin_traffic_lights(net: Path, rng: np.random.Generator, keep: float) -> Dict:
+def thin_traffic_lights(net: Path, rng: np.random.Generator, keep: float,
+                        turn_lateral_accel: float = SUMO_TURN_LATERAL_ACCEL) -> Dict:
     """Turn a random ``1 - keep`` of the network's signalised junctions into priority junctions:
     ``netgenerate --tls.guess`` signals every busy junction, while real cities leave many to right
     of way. A node patch file (``netconvert -s NET -n PATCH``) retypes them; ``--tls.unset`` does
     nothing to the lights of a loaded network. Returns the counts; on a netconvert failure the
-    network keeps every light."""
+    network keeps every light. The rebuilt junctions take ``turn_lateral_accel`` as
+    :func:`generate_network` does."""
+    _check_turn_accel(turn_lateral_accel)
     root = ET.parse(net).getroot()
     lights = sorted(j.get("id") for j in root.iter("junction") if j.get("type") == "traffic_light")
     drop = [j for j in lights if rng.random() >= keep]
@@ -176,7 +198,8 @@ def thin_traffic_lights(net: Path, rng: np.random.Generator, keep: float) -> Dic
     patch = net.with_suffix(".unsignal.nod.xml")
     patch.write_text("<nodes>\n" + "".join(f'    <node id="{j}" type="priority"/>\n' for j in drop) + "</nodes>\n")
     res = subprocess.run([str(sumo_home() / "bin" / "netconvert"), "-s", str(backup), "-n", str(patch),
-                          "-o", str(net)], capture_output=True, text=True)
+                          "--junctions.limit-turn-speed", f"{turn_lateral_accel:.2f}", "-o", str(net)],
+                         capture_output=True, text=True)
     if res.returncode != 0 or not net.exists():
         shutil.copyfile(backup, net)
         return info

@@ -40,8 +40,9 @@ WINDOW = OBSERVED + FUTURE
 #: junctions 1.5x farther apart, turning ratios, maps cropped 40 m around the AV; 4: junctions 2x
 #: farther apart, a fifth of the networks random layouts, evaluation splits from 6 networks a 300 scenes;
 #: 5: speed limits of 25-40 km/h instead of 40-60; 6: pedestrian tracks without SUMO's jumps and with 0.3x the tracker noise;
-#: 7: the tracker's start-up transient, ``recording.birth_transient``)
-GENERATOR_VERSION = 7
+#: 7: the tracker's start-up transient, ``recording.birth_transient``; 8: junction turns capped at 3 m/s^2 of
+#: mean lateral acceleration, ``generate.GeneratorRules.turn_lateral_accel``)
+GENERATOR_VERSION = 8
 
 
 @dataclass

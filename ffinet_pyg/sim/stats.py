@@ -48,6 +48,12 @@ LANE_POINTS = 10          # the paper config's centerline points a segment
 #: m/s of their type (a tracker's convergence after it starts a track; recording.birth_transient)
 STARTUP_PEAK, STARTUP_SETTLED = slice(4, 10), slice(12, 20)
 STARTUP_MOVING = {"vehicle": 4.0, "pedestrian": 0.5}
+#: vehicle turns: headings and speeds over TURN_SPAN-step chords (0.5 s, which smooths a tracker's
+#: noise); a vehicle track turns where its course, summed over the chords it moves along faster than
+#: TURN_MOVING m/s, changes by more than TURN_ANGLE radians, and is then measured by its peak lateral
+#: acceleration (speed x heading rate between chords TURN_SPAN apart) and its median speed where the
+#: heading rate exceeds TURN_RATE rad/s
+TURN_SPAN, TURN_MOVING, TURN_ANGLE, TURN_RATE = 5, 3.0, np.radians(45.0), 0.2
 
 
 class StatsError(ValueError):
@@ -113,6 +119,7 @@ def scene_stats(scenario_dir: Path) -> Dict:
 
     rough = track_roughness(pos, valid, scen.object_type)
     startup = track_startup(pos, valid, scen.object_type, scen.track_id)
+    turns = vehicle_turns(pos, valid, scen.object_type)
 
     types = {OBJECT_TYPES[t]: int((scen.object_type == t).sum()) for t in np.unique(scen.object_type)}
     cats = {CATEGORIES[c]: int((scen.category == c).sum()) for c in np.unique(scen.category) if 0 <= c < 4}
@@ -122,7 +129,7 @@ def scene_stats(scenario_dir: Path) -> Dict:
         "lanes": int(lanes.num_lanes), "lane_nodes": int(lanes.num_lanes * (LANE_POINTS - 1)),
         "track_length": n_obs.tolist(), "speed": speed.tolist(), "accel": accel.tolist(),
         "heading_rate": heading_rate.tolist(), "jitter": jitter.tolist(), "jitter_ac1": jitter_ac1.tolist(), "jitter_step": jitter_step.tolist(), "heading_spread": heading_spread.tolist(),
-        **rough, **startup,
+        **rough, **startup, **turns,
     }
 
 
@@ -149,6 +156,33 @@ def track_startup(pos: np.ndarray, valid: np.ndarray, object_type: np.ndarray,
         m = ok & (object_type == OBJECT_TYPES.index(name)) & (settled > v_min)
         out[f"startup_first_{name}"] = (speed[m, 0] / settled[m]).tolist()
         out[f"startup_peak_{name}"] = (speed[m, STARTUP_PEAK].max(1) / settled[m]).tolist()
+    return out
+
+
+def vehicle_turns(pos: np.ndarray, valid: np.ndarray, object_type: np.ndarray) -> Dict[str, List[float]]:
+    """Per vehicle track that turns (see :data:`TURN_SPAN`): its peak lateral acceleration (m/s^2)
+    and its median speed while turning (m/s), keyed ``turn_lateral_accel`` and ``turn_speed``. The
+    generator's ``GeneratorRules.turn_lateral_accel`` is what bounds the first in simulation."""
+    k = TURN_SPAN
+    out: Dict[str, List[float]] = {"turn_lateral_accel": [], "turn_speed": []}
+    if pos.shape[1] <= 2 * k:
+        return out
+    chord = pos[:, k:] - pos[:, :-k]                                        # [N, S-k, 2]
+    ok = valid[:, k:] & valid[:, :-k]
+    speed = np.linalg.norm(chord, axis=-1) / (k * DT)
+    heading = np.arctan2(chord[..., 1], chord[..., 0])
+    moving = ok & (speed > TURN_MOVING)
+    step_turn = np.where(moving[:, 1:] & moving[:, :-1], _wrap(np.diff(heading, axis=1)), 0.0)
+    course = np.abs(step_turn.sum(1))                                       # rad over the track
+    pair = moving[:, k:] & moving[:, :-k]
+    rate = np.where(pair, _wrap(heading[:, k:] - heading[:, :-k]) / (k * DT), 0.0)
+    mid = 0.5 * (speed[:, k:] + speed[:, :-k])
+    lateral = np.abs(mid * rate)
+    turning = np.abs(rate) > TURN_RATE
+    sel = (object_type == OBJECT_TYPES.index("vehicle")) & (course > TURN_ANGLE) & (turning & pair).any(1)
+    for i in np.flatnonzero(sel):
+        out["turn_lateral_accel"].append(float(lateral[i].max()))
+        out["turn_speed"].append(float(np.median(mid[i][turning[i] & pair[i]])))
     return out
 
 
@@ -229,6 +263,7 @@ def dataset_stats(root: Path, max_scenes: Optional[int] = None, progress: bool =
         "stationary_heading_spread_deg": _dist(cat("heading_spread")),
         **{f"track_roughness_{t}_{m}_m": _dist(cat(f"rough_{t}_{m}")) for t in ROUGH_TYPES for m in ("moving", "standing")},
         **{f"startup_{k}_{t}": _dist(cat(f"startup_{k}_{t}")) for t in STARTUP_MOVING for k in ("first", "peak")},
+        "turn_lateral_accel": _dist(cat("turn_lateral_accel")), "turn_speed": _dist(cat("turn_speed")),
         **{f"jump_share_{t}_{m}": _share(cat(f"jump_{t}_{m}"), JUMP_CHANGE) for t in ROUGH_TYPES for m in ("moving", "standing")},
         "lanes_per_scene": _dist([s["lanes"] for s in scenes]),
         "lane_nodes_per_scene": _dist([s["lane_nodes"] for s in scenes]),
@@ -256,6 +291,8 @@ ROWS = (  # (label, key, digits)
     *((f"{t} track roughness, {m} (m)", f"track_roughness_{t}_{m}_m", 4) for t in ROUGH_TYPES for m in ("moving", "standing")),
     *((f"{t} track start-up, {label} / settled speed", f"startup_{k}_{t}", 2)
       for t in STARTUP_MOVING for k, label in (("first", "first step"), ("peak", "peak, steps 4-9"))),
+    ("vehicle turns, peak lateral acceleration (m/s^2)", "turn_lateral_accel", 2),
+    ("vehicle turns, speed while turning (m/s)", "turn_speed", 2),
     ("lane segments / scene", "lanes_per_scene", 0),
     (f"lane nodes / scene ({LANE_POINTS - 1} a segment)", "lane_nodes_per_scene", 0),
 )
@@ -277,6 +314,8 @@ def format_stats(results: List[Dict]) -> str:
         for m in ("moving", "standing"):
             rows.append([f"{t} tracks with a jump, {m}"] + ["-" if r.get(f"jump_share_{t}_{m}") is None
                                                            else f"{100 * r[f'jump_share_{t}_{m}']:.1f} %" for r in results])
+    rows.append(["vehicle turns (tracks)"] + [str(r["turn_lateral_accel"]["n"]) if r.get("turn_lateral_accel") else "0"
+                                              for r in results])
     rows.append(["scenes with an AV track"] + [f"{100 * r['av_share']:.0f} %" for r in results])
     rows.append(["stationary objects / scene"] + [f"{r['stationary_per_scene']:.1f}" for r in results])
     for c in CATEGORIES:
