@@ -247,8 +247,9 @@ class FFINetConfig:
     lr_decay_epoch: int = 32
     #: "step" (paper, LaneGCN's): ``lr`` until ``lr_decay_epoch``, then ``lr_decayed``;
     #: "geometric": from ``lr`` down to ``lr_decayed`` by the same factor every epoch, the last
-    #: planned epoch at ``lr_decayed``; under a time budget the plan is the epochs that fit,
-    #: judged again before every epoch (``train.geometric_lr``).
+    #: planned epoch at ``lr_decayed``; "cosine": half a cosine from ``lr`` down to ``lr_decayed``
+    #: at the last planned epoch. Under a time budget the plan of both is the epochs that fit,
+    #: judged again before every epoch (``train.geometric_lr``, ``train.cosine_lr``).
     lr_schedule: str = "step"
     #: exponential moving average of the weights (Polyak averaging), per optimiser step:
     #: :math:`\bar\theta \leftarrow \beta_n \bar\theta + (1 - \beta_n)\,\theta` with
@@ -276,8 +277,8 @@ class FFINetConfig:
         need(self.num_hist_steps >= 2 and self.num_future_steps >= 1,
              f"num_hist_steps must be >= 2 and num_future_steps >= 1, got {self.num_hist_steps} and {self.num_future_steps}")
         need(self.lane_points >= 2, f"lane_points must be >= 2, got {self.lane_points}")
-        need(self.lr_schedule in ("step", "geometric"),
-             f"lr_schedule must be 'step' or 'geometric', got {self.lr_schedule!r}")
+        need(self.lr_schedule in ("step", "geometric", "cosine"),
+             f"lr_schedule must be 'step', 'geometric' or 'cosine', got {self.lr_schedule!r}")
         need(0.0 <= self.ema_decay < 1.0, f"ema_decay must be in [0, 1) (0: off), got {self.ema_decay}")
         need(0.0 <= self.young_track_rate <= 1.0,
              f"young_track_rate must be in [0, 1] (0: off), got {self.young_track_rate}")

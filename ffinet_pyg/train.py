@@ -152,6 +152,22 @@ def geometric_lr(cfg: FFINetConfig, epoch: int, planned: int) -> float:
     return cfg.lr * (cfg.lr_decayed / cfg.lr) ** (epoch / (planned - 1))
 
 
+def cosine_lr(cfg: FFINetConfig, epoch: int, planned: int) -> float:
+    r"""Half a cosine from ``lr`` at the first epoch down to ``lr_decayed`` at the last planned one:
+    :math:`\eta_e = \eta_{min} + \tfrac12(\eta_{max} - \eta_{min})(1 + \cos(\pi e / (E - 1)))` for
+    epoch :math:`e` (0-based) of :math:`E` planned, ``lr_decayed`` after it (a run of one planned
+    epoch: ``lr``)."""
+    if planned <= 1:
+        return cfg.lr
+    if epoch >= planned - 1:
+        return cfg.lr_decayed
+    return cfg.lr_decayed + 0.5 * (cfg.lr - cfg.lr_decayed) * (1.0 + math.cos(math.pi * epoch / (planned - 1)))
+
+
+#: the schedules that follow the planned epochs: (epoch, planned) -> learning rate
+PLANNED_SCHEDULES = {"geometric": geometric_lr, "cosine": cosine_lr}
+
+
 def resolve_config(args: argparse.Namespace) -> FFINetConfig:
     cfg = config_from_args(args)
     if args.epochs is not None:
@@ -431,7 +447,7 @@ class Trainer:
                   f"{self.model.num_parameters() / 1e6:.3f} M parameters, batch {self.cfg.batch_size}, "
                   f"{self.cfg.epochs} epochs (lr {self.cfg.lr:g} -> {self.cfg.lr_decayed:g} "
                   + (f"at epoch {self.cfg.lr_decay_epoch})" if self.cfg.lr_schedule == "step" else
-                     "geometrically over the epochs that fit)"))
+                     f"by a {self.cfg.lr_schedule} schedule over the epochs that fit)"))
         run_start = self.run_start = time.perf_counter()
         self._build_kept_graphs()
         stopped_early = False
@@ -453,10 +469,10 @@ class Trainer:
                     print(f"time limit of {self.args.time_limit:.0f} s: another epoch would pass it; "
                           f"stopping after epoch {epoch}")
                 break
-            if self.cfg.lr_schedule == "geometric":
+            if self.cfg.lr_schedule in PLANNED_SCHEDULES:
                 planned = planned_epochs(self.cfg, epoch, self.args.time_limit, elapsed, judge)
                 planned = int(self.dist.all_sum(torch.tensor(planned, device=self.device)).item()) // self.dist.world_size
-                lr, last_fit = geometric_lr(self.cfg, epoch, planned), False
+                lr, last_fit = PLANNED_SCHEDULES[self.cfg.lr_schedule](self.cfg, epoch, planned), False
             else:
                 lr = self.cfg.lr_decayed if budget_decayed else learning_rate(self.cfg, epoch)
             # a budget that cuts the step schedule short keeps its decayed last epoch

@@ -244,7 +244,25 @@ def test_geometric_schedule_plans_the_epochs_that_fit():
     assert planned_epochs(cfg, 1, None, 190.0, [190.0]) == 6
     assert planned_epochs(cfg, 1, 1e6, 10.0, [10.0]) == 6          # never beyond cfg.epochs
     with pytest.raises(Exception, match="lr_schedule"):
-        FFINetConfig(lr_schedule="cosine")
+        FFINetConfig(lr_schedule="linear")
+
+
+def test_cosine_schedule_against_its_formula():
+    """lr_schedule "cosine": lr at the first epoch, lr_decayed at the last planned one and after,
+    half a cosine between (the mid-point halfway), never rising."""
+    import math
+
+    from ffinet_pyg import FFINetConfig
+    from ffinet_pyg.train import cosine_lr
+
+    cfg = FFINetConfig(epochs=7, lr=1e-3, lr_decayed=1e-4, lr_schedule="cosine")
+    lrs = [cosine_lr(cfg, e, 5) for e in range(7)]
+    assert lrs[0] == 1e-3 and lrs[4] == lrs[5] == lrs[6] == 1e-4
+    assert math.isclose(lrs[2], 5.5e-4)
+    for e in range(4):
+        assert math.isclose(lrs[e], 1e-4 + 0.5 * 9e-4 * (1 + math.cos(math.pi * e / 4)))
+    assert all(b < a for a, b in zip(lrs[:4], lrs[1:5]))
+    assert cosine_lr(cfg, 0, 1) == 1e-3
 
 
 def test_bf16_inference_model_casts_once_and_matches_float32(synthetic_root, capsys):
