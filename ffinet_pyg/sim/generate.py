@@ -119,9 +119,9 @@ class GeneratorRules:
     runner_speeds: Tuple[float, float] = (3.0, 6.0)
     #: m/s^2: the most mean lateral acceleration SUMO lets a vehicle hold through a junction: each
     #: connection's speed is capped at sqrt(this x its radius) (``netgenerate`` / ``netconvert
-    #: --junctions.limit-turn-speed``; v1-v7: SUMO's 5.5). With 5.5, turning vehicles of version 7
-    #: peaked at 6.0 m/s^2 (median; p90 7.8) and 7 % of vehicles above 8 m/s turned within 6 s;
-    #: urban drivers turn at about half that (docs/simulator.md, "Version 8")
+    #: --junctions.limit-turn-speed``; v1-v7: SUMO's 5.5, under which version 7's turning vehicles
+    #: peaked at 6.1 m/s^2, median). 3 (about 0.3 g, a figure often quoted as comfortable) is this
+    #: project's choice, not a real-data measurement (docs/simulator.md, "Version 8")
     turn_lateral_accel: float = 3.0
 
 

@@ -177,12 +177,11 @@ def vehicle_turns(pos: np.ndarray, valid: np.ndarray, object_type: np.ndarray) -
     pair = moving[:, k:] & moving[:, :-k]
     rate = np.where(pair, _wrap(heading[:, k:] - heading[:, :-k]) / (k * DT), 0.0)
     mid = 0.5 * (speed[:, k:] + speed[:, :-k])
-    lateral = np.abs(mid * rate)
-    turning = np.abs(rate) > TURN_RATE
-    sel = (object_type == OBJECT_TYPES.index("vehicle")) & (course > TURN_ANGLE) & (turning & pair).any(1)
-    for i in np.flatnonzero(sel):
-        out["turn_lateral_accel"].append(float(lateral[i].max()))
-        out["turn_speed"].append(float(np.median(mid[i][turning[i] & pair[i]])))
+    lateral = np.where(pair, np.abs(mid * rate), 0.0)
+    turning = pair & (np.abs(rate) > TURN_RATE)
+    sel = (object_type == OBJECT_TYPES.index("vehicle")) & (course > TURN_ANGLE) & turning.any(1)
+    out["turn_lateral_accel"] = lateral[sel].max(1).tolist()
+    out["turn_speed"] = np.nanmedian(np.where(turning[sel], mid[sel], np.nan), axis=1).tolist()
     return out
 
 
