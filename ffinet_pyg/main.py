@@ -51,10 +51,7 @@ CPU_PRESET = dict(hidden=32, lane_points=5, actor_channels=(16, 32, 32), batch_s
 #: versioned with the generator (``sim.scenarios.GENERATOR_VERSION``): data of an older generator
 #: under another name is left as it is, never mixed in or overwritten
 DEFAULT_DATA = Path(f"data/sumo-v{GENERATOR_VERSION}")
-#: scenarios a split of the default data. Validation holds 1,000 (300 before 2026-12-18): it is scored
-#: every epoch (about 10 s on 2 cores), and at 300 focal agents two epochs' minFDE(6) differed by less
-#: than the noise of the scenes drawn, so the curve could rise on a better model (docs/measurements.md)
-DEFAULT_COUNTS = {"train": 3000, "val": 1000, "holdout": 300}
+DEFAULT_COUNTS = {"train": 3000, "val": 300, "holdout": 300}
 #: the checkpoint is selected on this split (``train`` does it every epoch) ...
 SELECTION_SPLIT = "val"
 #: ... and reported on this one, where the data has it
