@@ -50,6 +50,62 @@ def test_resume_skips_finished_scenes(synthetic_root):
     assert len(again) == 3
 
 
+def _write(root, name, seed):
+    from ffinet_pyg.data.synthetic import write_synthetic_scenario
+
+    write_synthetic_scenario(root / "train", name, seed=seed, num_agents=12, num_roads=3, segments_per_lane=5)
+
+
+def test_cache_follows_the_raw_split(synthetic_root):
+    """Scenes removed from, added to or rewritten in the raw split since it was cached: the
+    dataset serves the split as it is now (a count-only check served removed scenes from the
+    cache, and missed a swap that kept the count)."""
+    import shutil
+
+    ds = AV2Dataset(synthetic_root, "train", progress=False)
+    shutil.rmtree(synthetic_root / "train" / "syn-002")
+    fewer = AV2Dataset(synthetic_root, "train", progress=False)
+    assert fewer.scenario_ids == ["syn-000", "syn-001"] and fewer.summary.processed == 0
+    _write(synthetic_root, "syn-007", seed=7)           # the same count as the first index saw
+    swapped = AV2Dataset(synthetic_root, "train", progress=False)
+    assert swapped.scenario_ids == ["syn-000", "syn-001", "syn-007"] and swapped.summary.processed == 1
+    before = swapped[1]["agent"].pos.clone()
+    _write(synthetic_root, "syn-001", seed=5)           # rewritten in place under its old name
+    for f in (synthetic_root / "train" / "syn-001").iterdir():
+        os.utime(f, ns=(f.stat().st_atime_ns, f.stat().st_mtime_ns + 10**9))
+    rewritten = AV2Dataset(synthetic_root, "train", progress=False)
+    assert rewritten.summary.processed == 1 and rewritten.summary.skipped == 2
+    ref = process_scene(synthetic_root / "train" / "syn-001", FFINetConfig())
+    assert torch.equal(rewritten[1]["agent"].pos, ref["agent"].pos)
+    assert not torch.equal(rewritten[1]["agent"].pos, before)
+    assert AV2Dataset(synthetic_root, "train", progress=False).summary is None   # and now it is current
+    assert ds.cache_dir == rewritten.cache_dir
+    shutil.rmtree(synthetic_root / "train")            # a cache without its raw split is served as it is
+    gone = AV2Dataset(synthetic_root, "train", progress=False)
+    assert gone.scenario_ids == ["syn-000", "syn-001", "syn-007"] and torch.equal(gone[1]["agent"].pos, ref["agent"].pos)
+
+
+def test_rewritten_scene_that_fails_is_not_served_from_the_old_cache(synthetic_root):
+    AV2Dataset(synthetic_root, "train", progress=False)
+    bad = next((synthetic_root / "train" / "syn-001").glob("scenario_*.parquet"))
+    bad.write_bytes(b"not a parquet file")
+    ds = AV2Dataset(synthetic_root, "train", progress=False)
+    assert ds.scenario_ids == ["syn-000", "syn-002"] and "syn-001" in ds.failed
+    assert AV2Dataset(synthetic_root, "train", progress=False).scenario_ids == ["syn-000", "syn-002"]
+
+
+def test_index_of_an_older_version_is_trusted_and_upgraded(synthetic_root):
+    import json
+
+    ds = AV2Dataset(synthetic_root, "train", progress=False)
+    index = json.loads((ds.cache_dir / "index.json").read_text())
+    del index["raw"]                                   # as written before fingerprints
+    (ds.cache_dir / "index.json").write_text(json.dumps(index))
+    again = AV2Dataset(synthetic_root, "train", progress=False)
+    assert again.summary.processed == 0 and again.summary.skipped == 3 and len(again) == 3
+    assert "raw" in json.loads((ds.cache_dir / "index.json").read_text())
+
+
 def test_crash_while_writing_leaves_no_partial_file(synthetic_root, monkeypatch):
     real_save = torch.save
 
