@@ -37,17 +37,19 @@ from .sim.scenarios import GENERATOR_VERSION
 #: CPU-sized model for the bounded main job: the paper's architecture, narrower (hidden 32, and
 #: trajectory / future encoder pyramids of 16, 32, 32 channels instead of ActorNet's 32, 64, 128,
 #: which were a third of a step at this width) and with coarser lane nodes (5 centerline points a
-#: segment). The budget decides how many of the six
-#: epochs run, and the last that fits runs at the decayed learning rate (the paper's step
-#: schedule, shortened; ``train --time-limit``). On 2 cores an epoch of the default data takes
-#: 2.5-3.3 minutes with its validation as the machine's speed varies, so four or five fit the
-#: 14-minute budget. A variant with 3-point lane segments and 2 L2L layers trains 1.5-1.8x faster
-#: and fits 5-7 epochs, but was not better over three runs (pedestrians worse; measured 2026-12-15,
-#: the figures are in git history).
+#: segment). The budget decides how many epochs run, 12 at most, and the last that fits runs at
+#: the decayed learning rate (the paper's step schedule, shortened; ``train --time-limit``). On a
+#: 2-core AMD EPYC (AVX2) an epoch of the default data takes about 1.5 minutes with its
+#: validation, so 8-9 fit the 14-minute budget; a 2.0 GHz Xeon without AMX fits 3. The cap was 6
+#: until 2026-12-18: 9 epochs against 6 over seeds 0-2 (one thread each, fixed epochs, the last
+#: decayed) gave holdout minFDE(6) / (1) 2.49 / 5.48, 2.66 / 6.12 and 2.69 / 5.22 against 2.91 / 5.90,
+#: 2.76 / 6.19 and 2.87 / 5.70 (``docs/measurements.md``). A variant with 3-point lane segments
+#: and 2 L2L layers trains 1.5-1.8x faster, but was not better over three runs (pedestrians worse;
+#: measured 2026-12-15, the figures are in git history).
 #: the main job trains at least this many epochs whatever the CPU: where whole epochs would not fit
 #: its budget, each is a random subset of the training scenes (``train --min-epochs``)
 MIN_EPOCHS = 3
-CPU_PRESET = dict(hidden=32, lane_points=5, actor_channels=(16, 32, 32), batch_size=16, epochs=6, lr_decay_epoch=5)
+CPU_PRESET = dict(hidden=32, lane_points=5, actor_channels=(16, 32, 32), batch_size=16, epochs=12, lr_decay_epoch=11)
 #: versioned with the generator (``sim.scenarios.GENERATOR_VERSION``): data of an older generator
 #: under another name is left as it is, never mixed in or overwritten
 DEFAULT_DATA = Path(f"data/sumo-v{GENERATOR_VERSION}")
