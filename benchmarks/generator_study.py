@@ -64,7 +64,18 @@ def row(name, stats):
             "scored CV FDE": s["cv_fde"]["mean"] if s else float("nan"),
             "stop&go": f["stop_and_go_share"], "focal speed": f["speed"]["median"],
             **{f"{k} %": 100 * m[k]["share"] for k in m},
-            "lanes/scene": stats["lanes_per_scene"]["mean"]}
+            "lanes/scene": stats["lanes_per_scene"]["mean"],
+            **_approach_cells(stats.get("junction_approach"))}
+
+
+def _approach_cells(a):
+    """Fast vehicles (every vehicle with a full future, > 6 m/s) with an intersection ahead, and the
+    share of them, and of the rest, that brake (``ffinet_pyg.sim.futures.junction_approaches``)."""
+    if not a:
+        return {"fast+junction": 0, "brake at junction %": float("nan"), "brake elsewhere %": float("nan")}
+    pct = lambda k: float("nan") if a[k]["brake_share"] is None else 100 * a[k]["brake_share"]  # noqa: E731
+    return {"fast+junction": a["junction_ahead"]["n"], "brake at junction %": pct("junction_ahead"),
+            "brake elsewhere %": pct("no_junction_ahead")}
 
 
 def main(argv=None) -> int:
@@ -87,12 +98,14 @@ def main(argv=None) -> int:
         for name, rules in variants.items():
             r = study(name, rules, args.jobs, args.per_job, Path(tmp))
             results[name] = {"rules": rules, "written": r["written"], "futures": r["stats"]["futures"],
-                             "lanes_per_scene": r["stats"]["lanes_per_scene"]}
+                             "lanes_per_scene": r["stats"]["lanes_per_scene"],
+                             "junction_approach": r["stats"]["junction_approach"]}
             rows.append(row(name, r["stats"]))
             print(rows[-1], flush=True)
     for root in args.real:
         st = dataset_stats(Path(root))
-        results[f"real {root}"] = {"futures": st["futures"], "lanes_per_scene": st["lanes_per_scene"]}
+        results[f"real {root}"] = {"futures": st["futures"], "lanes_per_scene": st["lanes_per_scene"],
+                                   "junction_approach": st["junction_approach"]}
         rows.append(row(f"real {Path(root).name}", st))
     keys = list(rows[0])
     widths = {k: max(len(k), 8) for k in keys}

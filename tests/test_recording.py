@@ -405,3 +405,69 @@ def test_vehicle_turns_on_circular_arcs():
     for a, sp in zip(out["turn_lateral_accel"], out["turn_speed"]):
         assert abs(a - v * v / radius) < 0.03 * v * v / radius
         assert abs(sp - v) < 0.05 * v
+
+
+def test_junction_approaches_match_a_brute_force_reading():
+    """``sim stats``' junction approaches: fast vehicles only (not slow ones, pedestrians, or tracks
+    without a full future), an intersection node ahead in each vehicle's own heading frame, and the
+    share of its speed's 6 s distance that its path covers, a turn's included; checked agent by agent
+    in plain Python."""
+    import math
+
+    import torch
+    from torch_geometric.data import HeteroData
+
+    from ffinet_pyg.data.av2_reader import OBJECT_TYPES
+    from ffinet_pyg.sim.futures import AHEAD, BESIDE, FAST, junction_approaches, summarise_approaches
+
+    rng = np.random.default_rng(3)
+    n, hist, fut, lanes = 40, 49, 60, 300
+    data = HeteroData()
+    a = data["agent"]
+    a.pos = torch.as_tensor(rng.uniform(-50, 50, (n, 2)), dtype=torch.float32)
+    a.heading = torch.as_tensor(rng.uniform(-math.pi, math.pi, n), dtype=torch.float32)
+    speed = rng.uniform(0, 14, n)
+    step = np.zeros((n, hist, 2))
+    step[..., 0] = (speed * 0.1)[:, None]                       # agent frame: x along the heading
+    a.x = torch.as_tensor(step, dtype=torch.float32)
+    a.x_mask = torch.ones(n, hist, dtype=torch.bool)
+    a.x_mask[0, -2] = False                                    # a gap in the last 0.5 s: not counted
+    covered_true = rng.uniform(0.2, 1.2, n)
+    t = np.arange(1, fut + 1) / fut
+    # a straight run of the covered distance, or for every third agent a quarter circle of that
+    # length (whose displacement is 0.9x its length: a turn is no braking)
+    length = np.outer(covered_true * speed * 6.0, t)                     # [n, fut] path length so far
+    y = np.stack([length, np.zeros((n, fut))], -1)
+    bend = np.arange(n) % 3 == 0
+    radius = (covered_true * speed * 6.0 / (math.pi / 2))[bend, None]
+    ang = length[bend] / radius
+    y[bend] = np.stack([radius * np.sin(ang), radius * (1 - np.cos(ang))], -1)
+    a.y = torch.as_tensor(y, dtype=torch.float32)
+    a.y_mask = torch.ones(n, fut, dtype=torch.bool)
+    a.y_mask[1, 30] = False                                    # future not complete: not counted
+    types = np.full(n, OBJECT_TYPES.index("vehicle"))
+    types[2] = OBJECT_TYPES.index("pedestrian")
+    a.object_type = torch.as_tensor(types)
+    lane = data["lane"]
+    lane.pos = torch.as_tensor(rng.uniform(-120, 120, (lanes, 2)), dtype=torch.float32)
+    lane.is_intersection = torch.as_tensor(rng.random(lanes) < 0.2)
+    out = junction_approaches(data)
+
+    want_j, want_c = [], []
+    for i in range(n):
+        if i in (0, 1, 2) or speed[i] <= FAST:
+            continue
+        h, (px, py) = float(a.heading[i]), a.pos[i].tolist()
+        ahead = False
+        for (lx, ly), inter in zip(lane.pos.tolist(), lane.is_intersection.tolist()):
+            dx, dy = lx - px, ly - py
+            along, across = math.cos(h) * dx + math.sin(h) * dy, -math.sin(h) * dx + math.cos(h) * dy
+            ahead |= inter and AHEAD[0] <= along <= AHEAD[1] and abs(across) <= BESIDE
+        want_j.append(ahead)
+        want_c.append(covered_true[i])
+    assert out["junction"].tolist() == want_j and any(want_j) and not all(want_j)
+    np.testing.assert_allclose(out["covered"], want_c, rtol=2e-3)          # chords of the quarter circles
+    s = summarise_approaches([out])
+    assert s["fast_vehicles"] == len(want_j) and s["junction_ahead"]["n"] == sum(want_j)
+    brake = np.asarray(want_c) < 0.7
+    assert abs(s["junction_ahead"]["brake_share"] - brake[np.asarray(want_j)].mean()) < 1e-9

@@ -12,6 +12,7 @@ pytest.importorskip("libsumo", reason="libsumo not installed (pip install 'ffine
 
 from ffinet_pyg.data import find_scenario_files, read_scenario  # noqa: E402
 from ffinet_pyg.sim import generate  # noqa: E402
+from ffinet_pyg.sim.generate import GenerateError  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
@@ -173,6 +174,10 @@ def test_resume_keeps_finished_scenarios(tmp_path):
     for name, mtime in first.items():
         assert os.path.getmtime(out / "train" / name / f"scenario_{name}.parquet") == mtime
     assert not (out / ".tmp").exists()
+    # a resume with another job size would mix two ways of cutting the split: refused, nothing written
+    with pytest.raises(GenerateError, match="per-job 6"):
+        generate(out, {"train": 18}, seed=5, workers=1, per_job=3, progress=False)
+    assert {p.name for p in folders(out / "train")} == now
 
 
 def test_main_job_end_to_end(tmp_path, monkeypatch):
@@ -458,3 +463,43 @@ def test_turn_lateral_accel_caps_junction_turns(tmp_path):
     for bad in (0.0, -1.0, float("nan")):
         with pytest.raises(ValueError, match="turn_lateral_accel"):
             generate_network(tmp_path / "bad.net.xml", np.random.default_rng(0), 1.0, None, turn_lateral_accel=bad)
+
+
+def test_tls_type_reaches_every_light_and_survives_the_rebuilds(tmp_path):
+    """``tls_type``, read back from SUMO's network file: every light's programme has the asked type
+    after netgenerate, the bend and the light thinning (the bend rebuilds from plain XML), an
+    actuated programme's phases can stretch (minDur < maxDur), and the default is SUMO's fixed cycle
+    with the same network as before the knob existed."""
+    import xml.etree.ElementTree as ET
+
+    from ffinet_pyg.sim.network import bend_network, generate_network, thin_traffic_lights
+
+    def programmes(path):
+        root = ET.parse(path).getroot()
+        return [tl for tl in root.iter("tlLogic")], root
+
+    nets = {}
+    for kind in ("static", "actuated"):
+        net = tmp_path / f"{kind}.net.xml"
+        generate_network(net, np.random.default_rng(3), 2.0, (1.0, 0.0, 0.0), speed_limits=(11.0, 11.0),
+                         tls_guess_threshold=20.0, tls_type=kind)          # a light at every junction
+        tls, _ = programmes(net)
+        assert len(tls) >= 4 and {tl.get("type") for tl in tls} == {kind}
+        work = tmp_path / f"work-{kind}"
+        work.mkdir()
+        assert bend_network(net, np.random.default_rng(1), work)["bent"]
+        assert {tl.get("type") for tl in programmes(net)[0]} == {kind}
+        info = thin_traffic_lights(net, np.random.default_rng(1), 0.5)
+        tls, root = programmes(net)
+        assert info["lights_removed"] > 0 and len(tls) == info["traffic_lights"]
+        assert {tl.get("type") for tl in tls} == {kind}
+        nets[kind] = root
+    stretch = [(float(p.get("minDur")), float(p.get("maxDur"))) for tl in nets["actuated"].iter("tlLogic")
+               for p in tl.iter("phase") if p.get("minDur")]
+    assert stretch and any(lo < hi for lo, hi in stretch)
+    # the knob adds a flag and draws nothing: the same junctions, at the same places
+    junctions = {k: sorted((j.get("id"), j.get("x"), j.get("y")) for j in r.iter("junction") if j.get("type") != "internal")
+                 for k, r in nets.items()}
+    assert junctions["static"] == junctions["actuated"]
+    with pytest.raises(ValueError, match="tls_type"):
+        generate_network(tmp_path / "bad.net.xml", np.random.default_rng(0), 1.0, None, tls_type="fixed")

@@ -24,6 +24,13 @@ speed under 1 m/s), ``starts`` (current under 1 m/s, end at least 1), ``stops`` 
 1, end under 1), ``turns`` (``|turn|`` over 30 degrees), ``speed change`` (current and end speed
 differ by more than 3 m/s) and ``cruises`` (the rest). The share of each class and constant
 velocity's mean FDE within it say where the difficulty of a dataset comes from.
+
+**Junction approaches** (:func:`junction_approaches`; every vehicle, scored or not, observed at the
+current step with all 60 future steps): a vehicle faster than :data:`FAST` m/s now has a junction
+ahead where an intersection lane node lies :data:`AHEAD` m ahead of it, within :data:`BESIDE` m of
+its heading line; it **brakes** where the path it drives in 6 s (turns included) is under
+:data:`BRAKE_SHARE` of what its current speed would cover. A signalised junction makes a share of cars that reach it on red brake,
+and a model learns that share as the probability of its slow modes.
 """
 
 from __future__ import annotations
@@ -46,6 +53,9 @@ MOTION_CLASSES = ("stands", "starts", "stops", "turns", "speed change", "cruises
 PER_AGENT = ("speed", "end_speed", "accel", "yaw_rate", "turn", "cv_fde", "lf_fde")
 #: av2 categories scored: focal 3, scored 2
 FOCAL, SCORED = 3, 2
+#: junction approaches: m/s a fast vehicle; m ahead / beside an intersection lane node counts as
+#: ahead; a 6 s path under this share of the current speed's distance is a braking
+FAST, AHEAD, BESIDE, BRAKE_SHARE = 6.0, (5.0, 60.0), 4.0, 0.7
 
 
 def _chords(p: np.ndarray, ok: np.ndarray):
@@ -117,10 +127,73 @@ def kinematics(pos: np.ndarray, ok: np.ndarray, T: int) -> Dict[str, np.ndarray]
             "stop_and_go": slow & fast, "motion": cls}
 
 
+def junction_approaches(data) -> Dict[str, np.ndarray]:
+    """Per fast vehicle of a scene graph (see the module docstring): ``junction`` (an intersection
+    lane node ahead), ``covered`` (the length of its 6 s path over its current speed x 6 s),
+    ``speed`` (m/s, over the last 0.5 s) and ``index`` (its agent node)."""
+    from ..data.av2_reader import OBJECT_TYPES
+
+    agent, lane = data["agent"], data["lane"]
+    x, xm = agent.x.double().numpy(), agent.x_mask.numpy()
+    y = agent.y.double().numpy()
+    # current speed over the last 0.5 s: the last CHORD step vectors, all observed
+    speed = np.linalg.norm(x[:, -CHORD:].sum(1), axis=-1) / (CHORD * DT)
+    ok = (agent.y_mask.numpy().all(1) & xm[:, -CHORD:].all(1)
+          & (agent.object_type.numpy() == OBJECT_TYPES.index("vehicle")) & (speed > FAST))
+    if not ok.any():
+        return {"junction": np.zeros(0, bool), "covered": np.zeros(0), "speed": np.zeros(0),
+                "index": np.zeros(0, np.int64)}
+    pos, heading = agent.pos.double().numpy()[ok], agent.heading.double().numpy()[ok]
+    lp = lane.pos.double().numpy()[lane.is_intersection.numpy()]          # [L, 2] scene frame
+    rel = lp[None] - pos[:, None]                                           # [A, L, 2]
+    c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
+    along, across = c * rel[..., 0] + s * rel[..., 1], -s * rel[..., 0] + c * rel[..., 1]
+    ahead = ((along >= AHEAD[0]) & (along <= AHEAD[1]) & (np.abs(across) <= BESIDE)).any(1)
+    # the path driven, not the displacement: a car that turns at speed covers its distance too
+    path = np.concatenate([y[ok, :1], np.diff(y[ok], axis=1)], 1)
+    covered = np.linalg.norm(path, axis=-1).sum(1) / (speed[ok] * y.shape[1] * DT)
+    return {"junction": ahead, "covered": covered, "speed": speed[ok], "index": np.flatnonzero(ok)}
+
+
+def summarise_approaches(per_scene: List[Dict[str, np.ndarray]]) -> Optional[Dict]:
+    """Braking shares of fast vehicles with and without a junction ahead."""
+    if not per_scene:
+        return None
+    j = np.concatenate([s["junction"] for s in per_scene]).astype(bool)
+    brake = np.concatenate([s["covered"] for s in per_scene]) < BRAKE_SHARE
+    out: Dict = {"fast_vehicles": int(len(j)), "junction_ahead_share": float(j.mean()) if len(j) else None}
+    for name, m in (("junction_ahead", j), ("no_junction_ahead", ~j)):
+        out[name] = {"n": int(m.sum()), "brake_share": float(brake[m].mean()) if m.any() else None}
+    return out
+
+
+def format_approaches(results: List[Dict]) -> str:
+    """One small table: a column per root."""
+    from .stats import root_labels
+
+    names = root_labels([r["root"] for r in results])
+    cells = [r.get("junction_approach") for r in results]
+    share = lambda c, k: ("-" if not c or c[k]["brake_share"] is None  # noqa: E731
+                          else f"{100 * c[k]['brake_share']:.0f} % of {c[k]['n']}")
+    rows = [[f"fast vehicles (> {FAST:g} m/s, full future)"] + [str(c["fast_vehicles"]) if c else "0" for c in cells],
+            ["  with an intersection ahead"] + ["-" if not c or c["junction_ahead_share"] is None
+                                                else f"{100 * c['junction_ahead_share']:.0f} %" for c in cells],
+            ["  braking, intersection ahead"] + [share(c, "junction_ahead") for c in cells],
+            ["  braking, none ahead"] + [share(c, "no_junction_ahead") for c in cells]]
+    header = [f"junction approaches (braking: under {BRAKE_SHARE:g} of the speed's 6 s distance)"] + names
+    widths = [max(len(str(x[i])) for x in rows + [header]) for i in range(len(header))]
+    fmt = lambda xs: "  ".join(str(x).ljust(w) if i == 0 else str(x).rjust(w)  # noqa: E731
+                               for i, (x, w) in enumerate(zip(xs, widths)))
+    return "\n".join(["", fmt(header), fmt(["-" * w for w in widths])] + [fmt(r) for r in rows])
+
+
 def scene_futures(scenario_dir: Path, cfg) -> Dict[str, np.ndarray]:
     from ..data.dataset import process_scene
 
-    return agent_futures(process_scene(scenario_dir, cfg), cfg)
+    data = process_scene(scenario_dir, cfg)
+    rows = agent_futures(data, cfg)
+    rows.update({f"approach_{k}": v for k, v in junction_approaches(data).items()})
+    return rows
 
 
 def _group_summary(rows: Dict[str, np.ndarray], mask: np.ndarray) -> Optional[Dict]:
@@ -147,7 +220,7 @@ def summarise(per_scene: List[Dict[str, np.ndarray]]) -> Dict[str, Dict]:
     scored tracks of that object type)."""
     if not per_scene:
         return {}
-    rows = {k: np.concatenate([s[k] for s in per_scene]) for k in per_scene[0]}
+    rows = {k: np.concatenate([s[k] for s in per_scene]) for k in per_scene[0] if not k.startswith("approach_")}
     groups = {"focal": rows["category"] == FOCAL, "scored": rows["category"] == SCORED}
     for t in sorted(set(rows["type"].tolist())):
         groups[f"type:{t}"] = rows["type"] == t
@@ -193,4 +266,5 @@ def format_futures(results: List[Dict]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["agent_futures", "kinematics", "scene_futures", "summarise", "format_futures", "MOTION_CLASSES"]
+__all__ = ["agent_futures", "kinematics", "scene_futures", "summarise", "format_futures", "MOTION_CLASSES",
+           "junction_approaches", "summarise_approaches", "format_approaches"]

@@ -123,6 +123,9 @@ class GeneratorRules:
     #: peaked at 6.1 m/s^2, median). 3 (about 0.3 g, a figure often quoted as comfortable) is this
     #: project's choice, not a real-data measurement (docs/simulator.md, "Version 8")
     turn_lateral_accel: float = 3.0
+    #: how traffic lights are controlled (``netgenerate --tls.default-type``): v1-v8 ``static``,
+    #: SUMO's default fixed cycle of 90 s; see ``network.TLS_TYPES``
+    tls_type: str = "static"
 
 
 def run_job(out: str, split: str, job: int, seed: int, count: int, rules: Optional[Dict] = None) -> JobResult:
@@ -146,7 +149,7 @@ def run_job(out: str, split: str, job: int, seed: int, count: int, rules: Option
         work = Path(tmp)
         net = work / "net.net.xml"
         info = generate_network(net, rng, gen.block_scale, gen.layout_weights, gen.speed_limits,
-                                gen.tls_guess_threshold, gen.turn_lateral_accel)
+                                gen.tls_guess_threshold, gen.turn_lateral_accel, gen.tls_type)
         if rng.random() < 0.75:                  # most real roads curve somewhere
             info.update(bend_network(net, rng, work, gen.turn_lateral_accel))
         if gen.traffic_light_share < 1.0:
@@ -241,6 +244,10 @@ def generate(out: Path, counts: Dict[str, int], seed: int = 0, workers: int = 1,
         raise GenerateError(f"{out} was written by generator version {prior_version} (this is version "
                             f"{GENERATOR_VERSION}: see docs/simulator.md); adding to it "
                             "would mix two kinds of data: use another --out")
+    if prior.get("per_job") is not None and prior["per_job"] != per_job:
+        raise GenerateError(f"{out} was generated with --per-job {prior['per_job']}; resuming it with --per-job "
+                            f"{per_job} would cut its splits from differently sized simulations: use another "
+                            f"--out or --per-job {prior['per_job']}")
     for s in counts:
         split_dir = out / s
         foreign = sorted(p.name for p in split_dir.iterdir() if p.is_dir() and not owned(p)) \
@@ -301,7 +308,8 @@ def generate(out: Path, counts: Dict[str, int], seed: int = 0, workers: int = 1,
                 shutil.rmtree(extra)
     seconds = time.perf_counter() - start
     shutil.rmtree(out / ".tmp", ignore_errors=True)
-    summary = {"out": str(out), "seed": seed, "requested": counts, "jobs": len(jobs), "jobs_run": jobs_run,
+    summary = {"out": str(out), "seed": seed, "per_job": per_job, "requested": counts, "jobs": len(jobs),
+               "jobs_run": jobs_run,
                "written": written, "already_there": skipped, "seconds": seconds,
                "scenarios_per_minute": 60.0 * written / seconds if seconds > 0 and jobs_run else None,
                "networks": dict(layouts), "sumo_warnings": dict(warnings.most_common()),

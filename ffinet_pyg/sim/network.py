@@ -54,11 +54,16 @@ def _check_turn_accel(value: float) -> None:
         raise ValueError(f"turn_lateral_accel must be a positive number of m/s^2; got {value!r}")
 
 
+#: SUMO's traffic-light control types (``--tls.default-type``) a network may be generated with
+TLS_TYPES = ("static", "actuated", "delay_based")
+
+
 def generate_network(out: Path, rng: np.random.Generator, block_scale: float = 1.0,
                      layout_weights: Optional[Sequence[float]] = None,
                      speed_limits: Sequence[float] = (11.0, 16.7),
                      tls_guess_threshold: float = 250 / 3.6,
-                     turn_lateral_accel: float = SUMO_TURN_LATERAL_ACCEL) -> Dict:
+                     turn_lateral_accel: float = SUMO_TURN_LATERAL_ACCEL,
+                     tls_type: str = "static") -> Dict:
     """Run ``netgenerate`` with a layout drawn from ``rng``; returns what was chosen.
     ``block_scale`` multiplies the distances between junctions (grid spacing 80-160 m, random
     networks' 60-160 m edges, spider rings 60-110 m apart at 1); ``layout_weights`` are the relative
@@ -68,8 +73,13 @@ def generate_network(out: Path, rng: np.random.Generator, block_scale: float = 1
     ``netgenerate`` puts a traffic light on a junction whose incoming lanes' speed limits sum to at
     least ``tls_guess_threshold`` m/s (SUMO's default, 250 km/h), so lower limits also mean fewer lights;
     ``turn_lateral_accel`` (m/s^2) caps each connection's speed through a junction so that its mean
-    lateral acceleration stays below it (``--junctions.limit-turn-speed``; SUMO's default 5.5)."""
+    lateral acceleration stays below it (``--junctions.limit-turn-speed``; SUMO's default 5.5);
+    ``tls_type`` is the lights' control (``--tls.default-type``): ``static``, SUMO's default, a fixed
+    cycle; ``actuated``, green extended while detectors see vehicles arrive, as most signals of US
+    arterials run; ``delay_based``, the same by the delay of approaching vehicles."""
     lo, hi = (float(v) for v in speed_limits)
+    if tls_type not in TLS_TYPES:
+        raise ValueError(f"tls_type must be one of {TLS_TYPES}; got {tls_type!r}")
     if not tls_guess_threshold > 0:
         raise ValueError(f"tls_guess_threshold must be positive m/s; got {tls_guess_threshold!r}")
     _check_turn_accel(turn_lateral_accel)
@@ -91,6 +101,8 @@ def generate_network(out: Path, rng: np.random.Generator, block_scale: float = 1
             "--tls.guess", "true", "--tls.guess.threshold", f"{tls_guess_threshold:.2f}",
             "--seed", str(int(rng.integers(1 << 30))), "--no-turnarounds", "true",
             "--junctions.limit-turn-speed", f"{turn_lateral_accel:.2f}", "-o", str(out)]
+    if tls_type != "static":                     # versions 1-8 left SUMO's default in place
+        args[-2:-2] = ["--tls.default-type", tls_type]
     speed = float(rng.uniform(lo, hi))           # drawn after the seed, as versions 1-4 drew it
     args += ["--default.speed", f"{speed:.2f}"]
     if layout == "grid":

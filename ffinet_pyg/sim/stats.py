@@ -234,7 +234,7 @@ def dataset_stats(root: Path, max_scenes: Optional[int] = None, progress: bool =
     from tqdm import tqdm
 
     from ..config import FFINetConfig
-    from .futures import scene_futures, summarise
+    from .futures import scene_futures, summarise, summarise_approaches
 
     cfg = FFINetConfig()
     scenes, failed, futures = [], [], []
@@ -267,6 +267,8 @@ def dataset_stats(root: Path, max_scenes: Optional[int] = None, progress: bool =
         "lanes_per_scene": _dist([s["lanes"] for s in scenes]),
         "lane_nodes_per_scene": _dist([s["lane_nodes"] for s in scenes]),
         "futures": summarise(futures),
+        "junction_approach": summarise_approaches(
+            [{k[len("approach_"):]: v for k, v in f.items() if k.startswith("approach_")} for f in futures]),
     }
     return out
 
@@ -340,10 +342,11 @@ def main_stats(roots: List[str], max_scenes: Optional[int], out: Optional[str], 
     except StatsError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    from .futures import format_futures
+    from .futures import format_approaches, format_futures
 
     print(format_stats(results))
     print(format_futures(results))
+    print(format_approaches(results))
     if out:
         from ..files import atomic_write_text
 
