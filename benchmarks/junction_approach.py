@@ -37,7 +37,7 @@ def scene_rows(model, data) -> Dict[str, np.ndarray]:
     """Per fast vehicle of one scene graph: junction ahead, truth braking, p(slow), top-mode slow, FDEs."""
     from ffinet_pyg.baselines import ConstantVelocity
     from ffinet_pyg.model import decode
-    from ffinet_pyg.sim.futures import BRAKE_SHARE, junction_approaches
+    from ffinet_pyg.sim.futures import BRAKE_SHARE, junction_approaches, path_length
 
     app = junction_approaches(data)
     if not len(app["index"]):
@@ -46,11 +46,9 @@ def scene_rows(model, data) -> Dict[str, np.ndarray]:
     ranked = decode(model, raw)           # the checkpoint's ranking picks the first mode; p(slow) is
     idx = torch.as_tensor(app["index"])   # the score head's own, before min-risk swaps two scores
     traj, prob = raw.traj[idx].double(), raw.prob[idx].double()                  # [A, K, T, 2], [A, K]
-    steps = torch.cat([traj[:, :, :1], traj[:, :, 1:] - traj[:, :, :-1]], 2)
-    length = steps.norm(dim=-1).sum(-1)                                           # [A, K] path length
     horizon = traj.size(2) / 10.0                                                 # s (10 Hz)
-    speed = torch.as_tensor(app["speed"])
-    slow = length < BRAKE_SHARE * speed[:, None] * horizon
+    # a mode brakes by the rule the truth does: its path under BRAKE_SHARE of the speed's distance
+    slow = torch.as_tensor(path_length(traj.numpy()) < BRAKE_SHARE * app["speed"][:, None] * horizon)
     top = ranked.prob[idx].argmax(-1)
     rows = torch.arange(len(idx))
     truth = data["agent"].y[idx, -1].double()

@@ -127,6 +127,13 @@ def kinematics(pos: np.ndarray, ok: np.ndarray, T: int) -> Dict[str, np.ndarray]
             "stop_and_go": slow & fast, "motion": cls}
 
 
+def path_length(traj: np.ndarray) -> np.ndarray:
+    """Length of paths ``[..., T, 2]`` that start at the origin (an agent-frame future), m: the
+    truth's and a forecast mode's are measured alike for the braking rule."""
+    steps = np.concatenate([traj[..., :1, :], np.diff(traj, axis=-2)], -2)
+    return np.linalg.norm(steps, axis=-1).sum(-1)
+
+
 def junction_approaches(data) -> Dict[str, np.ndarray]:
     """Per fast vehicle of a scene graph (see the module docstring): ``junction`` (an intersection
     lane node ahead), ``covered`` (the length of its 6 s path over its current speed x 6 s),
@@ -150,8 +157,7 @@ def junction_approaches(data) -> Dict[str, np.ndarray]:
     along, across = c * rel[..., 0] + s * rel[..., 1], -s * rel[..., 0] + c * rel[..., 1]
     ahead = ((along >= AHEAD[0]) & (along <= AHEAD[1]) & (np.abs(across) <= BESIDE)).any(1)
     # the path driven, not the displacement: a car that turns at speed covers its distance too
-    path = np.concatenate([y[ok, :1], np.diff(y[ok], axis=1)], 1)
-    covered = np.linalg.norm(path, axis=-1).sum(1) / (speed[ok] * y.shape[1] * DT)
+    covered = path_length(y[ok]) / (speed[ok] * y.shape[1] * DT)
     return {"junction": ahead, "covered": covered, "speed": speed[ok], "index": np.flatnonzero(ok)}
 
 
@@ -267,4 +273,4 @@ def format_futures(results: List[Dict]) -> str:
 
 
 __all__ = ["agent_futures", "kinematics", "scene_futures", "summarise", "format_futures", "MOTION_CLASSES",
-           "junction_approaches", "summarise_approaches", "format_approaches"]
+           "junction_approaches", "path_length", "summarise_approaches", "format_approaches"]
