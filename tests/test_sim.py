@@ -50,6 +50,28 @@ def test_layout_and_determinism(generated):
             assert json.loads(find_scenario_files(fa)[1].read_text()) == json.loads(find_scenario_files(fb)[1].read_text())
 
 
+def _first_seconds(split_dir):
+    from av2.datasets.motion_forecasting.scenario_serialization import load_argoverse_scenario_parquet
+
+    return [load_argoverse_scenario_parquet(find_scenario_files(f)[0]).timestamps_ns[0] / 1e9 for f in folders(split_dir)]
+
+
+def test_every_split_is_cut_after_the_warm_up(generated, tmp_path):
+    """Version 9: no window of any split starts before ``warmup_s`` of simulation (a scenario's
+    timestamps are the simulation's clock), and the knob moves the first window."""
+    from ffinet_pyg.sim.generate import GeneratorRules, run_job
+
+    root, _ = generated
+    warm = GeneratorRules().warmup_s
+    assert warm == 150.0
+    for split in ("train", "val", "test", "holdout"):
+        starts = _first_seconds(root / "a" / split)
+        assert starts and min(starts) >= warm, split
+    short = run_job(str(tmp_path), "val", 0, 3, 4, {"warmup_s": 30.0})
+    starts = _first_seconds(tmp_path / "val")
+    assert short.written == len(starts) == 4 and 30.0 <= min(starts) < warm
+
+
 def _distance_to_polylines(points, lines):
     best = np.full(len(points), np.inf)
     for line in lines:
@@ -210,7 +232,7 @@ def test_main_job_end_to_end(tmp_path, monkeypatch):
 
     data = tmp_path / "data" / f"sumo-v{GENERATOR_VERSION}"
     assert (out / "run" / "best.pt").is_file() and (data / "generation.json").is_file()
-    assert json.loads((data / "generation.json").read_text())["generator"] == GENERATOR_VERSION == 8
+    assert json.loads((data / "generation.json").read_text())["generator"] == GENERATOR_VERSION == 9
 
 
 def _foreign_folder(split_dir, name="user-scene"):

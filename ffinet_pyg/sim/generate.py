@@ -126,6 +126,12 @@ class GeneratorRules:
     #: how traffic lights are controlled (``netgenerate --tls.default-type``): v1-v8 ``static``,
     #: SUMO's default fixed cycle of 90 s; see ``network.TLS_TYPES``
     tls_type: str = "static"
+    #: s of simulation before the first window, for every split (v1-v8: 60). A training job cuts its 200
+    #: scenes from up to 150 s of windows after it, an evaluation job its 50 from up to 60 s, so after
+    #: 60 s the evaluation splits came from networks still filling: version 8's holdout had 28
+    #: agents and 1.35 scored agents a scene, its training split 32 and 2.19. After 150 s every
+    #: split is cut from filled networks (docs/simulator.md, "Version 9")
+    warmup_s: float = 150.0
 
 
 def run_job(out: str, split: str, job: int, seed: int, count: int, rules: Optional[Dict] = None) -> JobResult:
@@ -140,7 +146,8 @@ def run_job(out: str, split: str, job: int, seed: int, count: int, rules: Option
     out_dir = Path(out)
     gen = GeneratorRules(**(rules or {}))
     rng = np.random.default_rng(_job_seed(seed, split, job))
-    rules = WindowRules(min_focal_speed=gen.min_focal_speed, map_radius=gen.map_radius)
+    rules = WindowRules(min_focal_speed=gen.min_focal_speed, map_radius=gen.map_radius,
+                        warmup_steps=int(round(gen.warmup_s * 10)))
     # enough windows for the count, and never fewer than 60 (a job asked for a handful of scenes, as a
     # top-up is, would otherwise simulate a few windows, most of which may lack an ego car)
     windows = max(count / rules.focal_per_window * 1.5, 60)

@@ -41,8 +41,9 @@ WINDOW = OBSERVED + FUTURE
 #: farther apart, a fifth of the networks random layouts, evaluation splits from 6 networks a 300 scenes;
 #: 5: speed limits of 25-40 km/h instead of 40-60; 6: pedestrian tracks without SUMO's jumps and with 0.3x the tracker noise;
 #: 7: the tracker's start-up transient, ``recording.birth_transient``; 8: junction turns capped at 3 m/s^2 of
-#: mean lateral acceleration, ``generate.GeneratorRules.turn_lateral_accel``)
-GENERATOR_VERSION = 8
+#: mean lateral acceleration, ``generate.GeneratorRules.turn_lateral_accel``; 9: 150 s of warm-up
+#: before the first window of every split, ``generate.GeneratorRules.warmup_s``)
+GENERATOR_VERSION = 9
 
 
 @dataclass
