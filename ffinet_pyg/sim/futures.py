@@ -36,7 +36,7 @@ and a model learns that share as the probability of its slow modes.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -193,13 +193,16 @@ def format_approaches(results: List[Dict]) -> str:
     return "\n".join(["", fmt(header), fmt(["-" * w for w in widths])] + [fmt(r) for r in rows])
 
 
-def scene_futures(scenario_dir: Path, cfg) -> Dict[str, np.ndarray]:
+def scene_records(scenario_dir: Path, cfg) -> Tuple[Dict[str, np.ndarray], Dict[str, np.ndarray]]:
+    """:func:`agent_futures` and :func:`junction_approaches` of one scenario, processed once."""
     from ..data.dataset import process_scene
 
     data = process_scene(scenario_dir, cfg)
-    rows = agent_futures(data, cfg)
-    rows.update({f"approach_{k}": v for k, v in junction_approaches(data).items()})
-    return rows
+    return agent_futures(data, cfg), junction_approaches(data)
+
+
+def scene_futures(scenario_dir: Path, cfg) -> Dict[str, np.ndarray]:
+    return scene_records(scenario_dir, cfg)[0]
 
 
 def _group_summary(rows: Dict[str, np.ndarray], mask: np.ndarray) -> Optional[Dict]:
@@ -226,7 +229,7 @@ def summarise(per_scene: List[Dict[str, np.ndarray]]) -> Dict[str, Dict]:
     scored tracks of that object type)."""
     if not per_scene:
         return {}
-    rows = {k: np.concatenate([s[k] for s in per_scene]) for k in per_scene[0] if not k.startswith("approach_")}
+    rows = {k: np.concatenate([s[k] for s in per_scene]) for k in per_scene[0]}
     groups = {"focal": rows["category"] == FOCAL, "scored": rows["category"] == SCORED}
     for t in sorted(set(rows["type"].tolist())):
         groups[f"type:{t}"] = rows["type"] == t
@@ -272,5 +275,5 @@ def format_futures(results: List[Dict]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["agent_futures", "kinematics", "scene_futures", "summarise", "format_futures", "MOTION_CLASSES",
+__all__ = ["agent_futures", "kinematics", "scene_futures", "scene_records", "summarise", "format_futures", "MOTION_CLASSES",
            "junction_approaches", "path_length", "summarise_approaches", "format_approaches"]

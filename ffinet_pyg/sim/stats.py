@@ -234,14 +234,16 @@ def dataset_stats(root: Path, max_scenes: Optional[int] = None, progress: bool =
     from tqdm import tqdm
 
     from ..config import FFINetConfig
-    from .futures import scene_futures, summarise, summarise_approaches
+    from .futures import scene_records, summarise, summarise_approaches
 
     cfg = FFINetConfig()
-    scenes, failed, futures = [], [], []
+    scenes, failed, futures, approaches = [], [], [], []
     for f in tqdm(folders, desc=f"stats {root}", unit="scene", disable=not progress, leave=False):
         try:
             scenes.append(scene_stats(f))
-            futures.append(scene_futures(f, cfg))
+            rows, approach = scene_records(f, cfg)
+            futures.append(rows)
+            approaches.append(approach)
         except (SceneError, OSError, ValueError) as exc:
             failed.append(f"{f}: {exc}")
     if not scenes:
@@ -267,8 +269,7 @@ def dataset_stats(root: Path, max_scenes: Optional[int] = None, progress: bool =
         "lanes_per_scene": _dist([s["lanes"] for s in scenes]),
         "lane_nodes_per_scene": _dist([s["lane_nodes"] for s in scenes]),
         "futures": summarise(futures),
-        "junction_approach": summarise_approaches(
-            [{k[len("approach_"):]: v for k, v in f.items() if k.startswith("approach_")} for f in futures]),
+        "junction_approach": summarise_approaches(approaches),
     }
     return out
 
