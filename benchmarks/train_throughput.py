@@ -3,7 +3,7 @@ and what the scene cache costs on disk.
 
     python benchmarks/train_throughput.py --out benchmarks/results/train_throughput.json
         [--data data/sumo-v8] [--split val] [--scenes 128] [--configs cpu paper] [--amp off bf16]
-        [--workers 0 1] [--steps 8]
+        [--workers 0 1] [--steps 8] [--batch-sizes 16 32 64]
 
 For each config (``cpu``: the main job's preset of the checkout measured, ``ffinet_pyg.main.CPU_PRESET``
 (hidden 32, 5-point lanes, and in this version a narrower ActorNet); ``paper``: the
@@ -20,6 +20,10 @@ is its own) trains on the first ``--scenes`` scenes of the split and reports:
   evaluate and predict run it (``Precision.inference_model``: bf16 weights, no autocast) where the
   checkout has it, else under autocast;
 * peak RSS, and the cache's bytes per scene.
+
+``--batch-sizes`` trains the same configs at other batches (default: each config's own), to see
+how far a larger batch fills the cores: on 2 cores the CPU preset's small layers leave the second
+thread mostly idle at batch 16 (``docs/measurements.md``, "batch 32").
 
 ``--malloc keep`` (default) runs each child under the allocator setting the commands use
 (glibc keeps freed memory: ``ffinet_pyg/runtime/memory.py``), ``--malloc system`` under malloc's defaults.
@@ -84,11 +88,12 @@ def keep_freed_memory() -> None:
     libc.mallopt(-1, 2 ** 31 - 1)    # M_TRIM_THRESHOLD: never give the heap top back
 
 
-def one_run(root: Path, cache: Path, split: str, name: str, amp: str, workers: int, steps: int) -> dict:
+def one_run(root: Path, cache: Path, split: str, name: str, amp: str, workers: int, steps: int,
+            batch_size: int = 0) -> dict:
     import contextlib
 
     torch.manual_seed(0)
-    cfg = FFINetConfig(**CONFIGS[name])
+    cfg = FFINetConfig(**{**CONFIGS[name], **({"batch_size": batch_size} if batch_size else {})})
     ds = AV2Dataset(root, split, cfg, cache_root=cache, progress=False)
     files = sorted(Path(ds.cache_dir).glob("*.pt"))
     cache_bytes = sum(f.stat().st_size for f in files) / max(1, len(files))
@@ -177,18 +182,22 @@ def main() -> None:
     parser.add_argument("--amp", nargs="+", default=["off"], choices=["off", "bf16"])
     parser.add_argument("--workers", type=int, nargs="+", default=[0, 1], help="DataLoader worker processes")
     parser.add_argument("--steps", type=int, default=8, help="timed training steps per run")
+    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[0],
+                        help="scenes a step (default 0: each config's own batch)")
     parser.add_argument("--label", default="", help="a name for this checkout in the table and the JSON")
     parser.add_argument("--malloc", choices=["keep", "system"], default="keep",
                         help="keep: glibc keeps freed memory (what train / evaluate / predict set, "
                              "ffinet_pyg.runtime.keep_freed_memory; applied here directly, so an old checkout "
                              "runs under it too); system: malloc's defaults")
-    parser.add_argument("--single", nargs=5, default=None, help=argparse.SUPPRESS)   # root cache config amp workers
+    parser.add_argument("--single", nargs=6, default=None, help=argparse.SUPPRESS)   # root cache config amp workers batch
     args = parser.parse_args()
+    if any(b < 0 for b in args.batch_sizes):
+        parser.error("--batch-sizes: each must be positive (0: the config's own)")
     if args.single is not None:
         if args.malloc == "keep":
             keep_freed_memory()
-        root, cache, name, amp, workers = args.single
-        print(json.dumps(one_run(Path(root), Path(cache), args.split, name, amp, int(workers), args.steps)))
+        root, cache, name, amp, workers, batch = args.single
+        print(json.dumps(one_run(Path(root), Path(cache), args.split, name, amp, int(workers), args.steps, int(batch))))
         return
     root = prepare_root(Path(args.data), args.split, args.scenes)
     cache = root / "cache"
@@ -199,21 +208,23 @@ def main() -> None:
     for name in args.configs:
         for amp in args.amp:
             for workers in args.workers:
-                res = subprocess.run([sys.executable, __file__, "--split", args.split, "--steps", str(args.steps),
-                                      "--malloc", args.malloc,
-                                      "--single", str(root), str(cache), name, amp, str(workers)],
-                                     capture_output=True, text=True)
-                if res.returncode != 0:
-                    raise SystemExit(f"run {name}/{amp}/{workers} failed:\n{res.stderr[-3000:]}")
-                results.append(json.loads(res.stdout.strip().splitlines()[-1]))
-                r = results[-1]
-                print(f"{name} amp={amp} workers={workers}: {r['scenes_per_s']:.2f} scenes/s", flush=True)
-    rows = [[r["config"], r["amp"], r["loader_workers"], r["scenes_per_s"], f"{100 * r['share']['data']:.1f}%",
+                for batch in args.batch_sizes:
+                    res = subprocess.run([sys.executable, __file__, "--split", args.split, "--steps", str(args.steps),
+                                          "--malloc", args.malloc,
+                                          "--single", str(root), str(cache), name, amp, str(workers), str(batch)],
+                                         capture_output=True, text=True)
+                    if res.returncode != 0:
+                        raise SystemExit(f"run {name}/{amp}/{workers}/{batch} failed:\n{res.stderr[-3000:]}")
+                    results.append(json.loads(res.stdout.strip().splitlines()[-1]))
+                    r = results[-1]
+                    print(f"{name} amp={amp} workers={workers} batch={r['batch_size']}: {r['scenes_per_s']:.2f} scenes/s",
+                          flush=True)
+    rows = [[r["config"], r["amp"], r["loader_workers"], r["batch_size"], r["scenes_per_s"], f"{100 * r['share']['data']:.1f}%",
              f"{100 * r['share']['forward']:.1f}%", f"{100 * r['share']['backward']:.1f}%", r["load_ms_per_scene"],
              r["latency_ms_batch1"], r["peak_rss_mib"], r["cache_bytes_per_scene"] / 1e3] for r in results]
-    print_table(f"Training on {args.scenes} scenes of {args.data}/{args.split}, batch 16, {torch.get_num_threads()} "
+    print_table(f"Training on {args.scenes} scenes of {args.data}/{args.split}, {torch.get_num_threads()} "
                 f"threads, malloc {args.malloc}{' (' + args.label + ')' if args.label else ''}",
-                ["config", "amp", "workers", "scenes/s", "data", "forward", "backward+step", "load ms/scene",
+                ["config", "amp", "workers", "batch", "scenes/s", "data", "forward", "backward+step", "load ms/scene",
                  "latency ms (batch 1)", "peak RSS MiB", "cache KB/scene"], rows)
     write_json(args.out, {"machine": machine(), "label": args.label, "malloc": args.malloc, "data": args.data,
                           "split": args.split,

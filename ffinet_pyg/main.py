@@ -45,11 +45,15 @@ from .sim.scenarios import GENERATOR_VERSION
 #: decayed) gave holdout minFDE(6) / (1) 2.49 / 5.48, 2.66 / 6.12 and 2.69 / 5.22 against 2.91 / 5.90,
 #: 2.76 / 6.19 and 2.87 / 5.70 (``docs/measurements.md``). A variant with 3-point lane segments
 #: and 2 L2L layers trains 1.5-1.8x faster, but was not better over three runs (pedestrians worse;
-#: measured 2026-12-15, the figures are in git history).
+#: measured 2026-12-15, the figures are in git history). Batch 32 (16 until 2026-12-23): this
+#: preset's layers are too small for torch's second thread at batch 16 (2 threads ran 1.2x one),
+#: and batch 32 trains 1.4x the scenes a second on 2 cores, so 11 epochs fit where 8 did. At that
+#: equal time (fixed epochs, seeds 0-2) holdout minFDE(6) / (1) were 2.61 / 6.19 against 2.66 / 6.23,
+#: and every real-scene figure but Austin's pedestrians gained (``docs/measurements.md``, "batch 32").
 #: the main job trains at least this many epochs whatever the CPU: where whole epochs would not fit
 #: its budget, each is a random subset of the training scenes (``train --min-epochs``)
 MIN_EPOCHS = 3
-CPU_PRESET = dict(hidden=32, lane_points=5, actor_channels=(16, 32, 32), batch_size=16, epochs=12, lr_decay_epoch=11)
+CPU_PRESET = dict(hidden=32, lane_points=5, actor_channels=(16, 32, 32), batch_size=32, epochs=12, lr_decay_epoch=11)
 #: versioned with the generator (``sim.scenarios.GENERATOR_VERSION``): data of an older generator
 #: under another name is left as it is, never mixed in or overwritten
 DEFAULT_DATA = Path(f"data/sumo-v{GENERATOR_VERSION}")
