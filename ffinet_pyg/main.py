@@ -39,15 +39,15 @@ from .sim.scenarios import GENERATOR_VERSION
 #: which were a third of a step at this width) and with coarser lane nodes (5 centerline points a
 #: segment). The budget decides how many epochs run, 12 at most, and the last that fits runs at
 #: the decayed learning rate (the paper's step schedule, shortened; ``train --time-limit``). On a
-#: 2-core AMD EPYC (AVX2) an epoch of the default data takes about 1.5 minutes with its
-#: validation, so 8-9 fit the 14-minute budget; a 2.0 GHz Xeon without AMX fits 3. The cap was 6
+#: 2-core AMD EPYC (AVX2) an epoch of the default data takes 1.1-1.7 minutes with its
+#: validation at batch 32, by the hour, so 8-12 fit the 14-minute budget; a 2.0 GHz Xeon without AMX fits 3. The cap was 6
 #: until 2026-12-18: 9 epochs against 6 over seeds 0-2 (one thread each, fixed epochs, the last
 #: decayed) gave holdout minFDE(6) / (1) 2.49 / 5.48, 2.66 / 6.12 and 2.69 / 5.22 against 2.91 / 5.90,
 #: 2.76 / 6.19 and 2.87 / 5.70 (``docs/measurements.md``). A variant with 3-point lane segments
 #: and 2 L2L layers trains 1.5-1.8x faster, but was not better over three runs (pedestrians worse;
 #: measured 2026-12-15, the figures are in git history). Batch 32 (16 until 2026-12-23): this
 #: preset's layers are too small for torch's second thread at batch 16 (2 threads ran 1.2x one),
-#: and batch 32 trains 1.4x the scenes a second on 2 cores, so 11 epochs fit where 8 did. At that
+#: and batch 32 trains 1.4x the scenes a second on 2 cores in a quiet hour, so 11 epochs fit where 8 did. At that
 #: equal time (fixed epochs, seeds 0-2) holdout minFDE(6) / (1) were 2.61 / 6.19 against 2.66 / 6.23,
 #: and every real-scene figure but Austin's pedestrians gained (``docs/measurements.md``, "batch 32").
 #: the main job trains at least this many epochs whatever the CPU: where whole epochs would not fit
