@@ -204,10 +204,10 @@ def test_future_stats_give_the_baselines_own_errors(sample_dir):
     from ffinet_pyg.config import FFINetConfig
     from ffinet_pyg.data.dataset import process_scene
     from ffinet_pyg.metrics import ForecastMetrics
-    from ffinet_pyg.sim.futures import scene_futures
+    from ffinet_pyg.sim.futures import scene_records
 
     cfg = FFINetConfig()
-    rows = scene_futures(sample_dir, cfg)
+    rows, _ = scene_records(sample_dir, cfg)
     focal = rows["category"] == 3
     assert focal.sum() == 1
     data = process_scene(sample_dir, cfg)

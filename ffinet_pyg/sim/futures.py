@@ -201,10 +201,6 @@ def scene_records(scenario_dir: Path, cfg) -> Tuple[Dict[str, np.ndarray], Dict[
     return agent_futures(data, cfg), junction_approaches(data)
 
 
-def scene_futures(scenario_dir: Path, cfg) -> Dict[str, np.ndarray]:
-    return scene_records(scenario_dir, cfg)[0]
-
-
 def _group_summary(rows: Dict[str, np.ndarray], mask: np.ndarray) -> Optional[Dict]:
     n = int(mask.sum())
     if n == 0:
@@ -275,5 +271,5 @@ def format_futures(results: List[Dict]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["agent_futures", "kinematics", "scene_futures", "scene_records", "summarise", "format_futures", "MOTION_CLASSES",
+__all__ = ["agent_futures", "kinematics", "scene_records", "summarise", "format_futures", "MOTION_CLASSES",
            "junction_approaches", "path_length", "summarise_approaches", "format_approaches"]
