@@ -11,8 +11,8 @@ Each run is a full main job (same data, preset and 14-minute budget), its model 
 
 (Table V's baseline: no current fusion, no future feedback, no global fusion.) The current table
 (``docs/measurements.md``) fixes the epochs instead of the budget, so that both rows train as long
-whatever the host's speed: ``python -m ffinet_pyg.main data/sumo-v8 --seed S --minutes 120 --epochs 6
---lr-decay-epoch 5 [baseline flags] --out runs/tv-{full,base}-sS --also-eval ...``. Reads each run's
+whatever the host's speed: ``python -m ffinet_pyg.main data/sumo-v9 --seed S --minutes 120 --epochs 11
+--lr-decay-epoch 10 [baseline flags] --out runs/{b32,tvb32-base}-sS --also-eval ...``. Reads each run's
 ``metrics.json`` (the holdout split) and ``also_eval/*.json`` (real scenes), and its epochs from
 ``run/metrics.csv``. ``--keep OLD.json`` carries the runs an earlier call recorded (their folders
 may be gone) into the table, under their labels; a run folder given again replaces its old record,

@@ -245,6 +245,11 @@ class FFINetConfig:
     lr: float = 1e-3
     lr_decayed: float = 1e-4
     lr_decay_epoch: int = 32
+    #: a short run's optimiser steps: under a time budget where ``train --min-epochs`` has to shrink
+    #: the epochs (fewer whole epochs fit than it owes: a slow CPU), every loaded batch is trained as
+    #: optimiser steps of at most this many scenes, so that the few epochs that fit take more steps.
+    #: The epochs, their scenes and the loader stay the same. 0: off (paper: one step a batch).
+    short_run_batch_size: int = 0
     #: "step" (paper, LaneGCN's): ``lr`` until ``lr_decay_epoch``, then ``lr_decayed``;
     #: "geometric": from ``lr`` down to ``lr_decayed`` by the same factor every epoch, the last
     #: planned epoch at ``lr_decayed``; "cosine": half a cosine from ``lr`` down to ``lr_decayed``
@@ -305,7 +310,7 @@ class FFINetConfig:
         for name in ("hidden", "num_modes", "epochs", "batch_size", "heading_window", "anchor_window",
                      "pedestrian_anchor_window"):
             need(getattr(self, name) >= 1, f"{name} must be at least 1, got {getattr(self, name)}")
-        for name in ("lane_encoder_layers", "l2l_layers", "lr_decay_epoch"):
+        for name in ("lane_encoder_layers", "l2l_layers", "lr_decay_epoch", "short_run_batch_size"):
             need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
         need(self.min_valid_steps is None or self.min_valid_steps >= 0,
              f"min_valid_steps must be >= 0 or null, got {self.min_valid_steps}")

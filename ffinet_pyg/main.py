@@ -50,10 +50,15 @@ from .sim.scenarios import GENERATOR_VERSION
 #: and batch 32 trains 1.4x the scenes a second on 2 cores in a quiet hour, so 11 epochs fit where 8 did. At that
 #: equal time (fixed epochs, seeds 0-2) holdout minFDE(6) / (1) were 2.61 / 6.19 against 2.66 / 6.23,
 #: and every real-scene figure but Austin's pedestrians gained (``docs/measurements.md``, "batch 32").
+#: Where the budget fits fewer whole epochs than ``MIN_EPOCHS`` (a slow CPU), a batch of 32 takes two
+#: optimiser steps of 16 (``short_run_batch_size``): there the steps, not the scenes a second, are
+#: what is short (a 4-minute budget here, seeds 0 and 1: 141-144 steps of 32 against 274-306 of
+#: 16; ``docs/measurements.md``, "a slow CPU at batch 32").
 #: the main job trains at least this many epochs whatever the CPU: where whole epochs would not fit
 #: its budget, each is a random subset of the training scenes (``train --min-epochs``)
 MIN_EPOCHS = 3
-CPU_PRESET = dict(hidden=32, lane_points=5, actor_channels=(16, 32, 32), batch_size=32, epochs=12, lr_decay_epoch=11)
+CPU_PRESET = dict(hidden=32, lane_points=5, actor_channels=(16, 32, 32), batch_size=32,
+                  short_run_batch_size=16, epochs=12, lr_decay_epoch=11)
 #: versioned with the generator (``sim.scenarios.GENERATOR_VERSION``): data of an older generator
 #: under another name is left as it is, never mixed in or overwritten
 DEFAULT_DATA = Path(f"data/sumo-v{GENERATOR_VERSION}")

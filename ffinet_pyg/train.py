@@ -343,36 +343,20 @@ class Trainer:
         bar = tqdm(self.train_loader, desc=f"epoch {epoch + 1}/{self.cfg.epochs}", unit="batch",
                    total=min(full, self.epoch_batches or full),
                    disable=not self.dist.is_main or self.args.no_progress, dynamic_ncols=True)
-        for batch in bar:
-            batch = batch.to(self.device, non_blocking=True)
-            cut_histories(batch, self.cfg)                       # young_track_rate: 0 does nothing
-            with self.precision.autocast():
-                out = self.net(batch)
-            part = self.loss_fn.partial(out.float(), batch)      # losses in float32 whatever --amp
-            counts = self.dist.all_sum(torch.stack([part[k] for k in FFINetLoss.COUNTS]).detach())
-            terms = self.loss_fn.combine(part, dict(zip(FFINetLoss.COUNTS, counts)))
-            # DDP averages gradients over processes: scale so that they sum instead
-            self.optimizer.zero_grad(set_to_none=True)
-            self.precision.scaler.scale(terms["total"] * self.dist.world_size).backward()
-            logged = self.dist.all_sum(torch.stack([terms[k].detach() for k in LOSS_KEYS]))
-            if not torch.isfinite(logged).all():
-                raise TrainingStopped(f"non-finite loss at epoch {epoch + 1}, step {self.step + 1} "
-                                      f"({dict(zip(LOSS_KEYS, logged.tolist()))}); stopped before any "
-                                      f"checkpoint was overwritten; the last good one is {self.out / 'last.pt'}")
-            self.precision.scaler.step(self.optimizer)     # a plain step unless --amp fp16
-            self.precision.scaler.update()
-            self.step += 1
-            if self.ema is not None:
-                self.ema.update(self.model, self.step)
+        steps = 0
+        for loaded in bar:
+            # short_run_batch_size: where --min-epochs shrank the epochs, a batch takes several steps
+            for batch in self._step_batches(loaded):
+                batch = batch.to(self.device, non_blocking=True)
+                values, n = self._train_step(batch, epoch)
+                steps += 1
+                scenes += n
+                for k in LOSS_KEYS:
+                    totals[k] += values[k]
+                if self.dist.is_main:
+                    self._log_step(epoch, values, n)
+                    bar.set_postfix(loss=f"{values['total']:.3f}", scenes_s=f"{scenes / (time.perf_counter() - start):.1f}")
             batches += 1
-            n = int(self.dist.all_sum(torch.tensor(batch.num_graphs, device=self.device)))
-            scenes += n
-            values = dict(zip(LOSS_KEYS, logged.tolist()))
-            for k in LOSS_KEYS:
-                totals[k] += values[k]
-            if self.dist.is_main:
-                self._log_step(epoch, values, n)
-                bar.set_postfix(loss=f"{values['total']:.3f}", scenes_s=f"{scenes / (time.perf_counter() - start):.1f}")
             if probe and self.epoch_batches is None and batches % probe == 0 and batches < full:
                 per_batch = (time.perf_counter() - start) / batches
                 self._size_epochs(self.args.time_limit - (start - self.run_start), per_batch,
@@ -384,10 +368,54 @@ class Trainer:
                 break                     # every process stops at the same batch: the count is shared
         bar.close()
         elapsed = time.perf_counter() - start
-        row = {f"train_{k}": v / max(1, batches) for k, v in totals.items()}
+        row = {f"train_{k}": v / max(1, steps) for k, v in totals.items()}
         row.update(train_scenes=scenes, train_batches=batches, train_scenes_per_s=scenes / max(elapsed, 1e-9),
                    train_seconds=elapsed)
         return row
+
+    def _step_batches(self, batch) -> List:
+        """The optimiser steps one loaded batch is trained as: itself, or, where ``--min-epochs`` has
+        shrunk the epochs (``self.epoch_batches`` set) and ``cfg.short_run_batch_size`` is smaller
+        than the batch, consecutive runs of its scenes of at most that many each. Every process
+        takes as many steps (the count comes from ``cfg.batch_size``; a process whose batch holds
+        fewer scenes than that count trains its batch as one step, and then so does every process)."""
+        small = self.cfg.short_run_batch_size
+        if not small or self.epoch_batches is None or small >= self.cfg.batch_size:
+            return [batch]
+        parts = math.ceil(self.cfg.batch_size / small)
+        short = int(self.dist.all_sum(torch.tensor(int(batch.num_graphs < parts), device=self.device)).item())
+        if short:
+            return [batch]
+        from torch_geometric.data import Batch
+
+        scenes = batch.to_data_list()
+        bounds = [round(i * len(scenes) / parts) for i in range(parts + 1)]
+        return [Batch.from_data_list(scenes[a:b]) for a, b in zip(bounds, bounds[1:])]
+
+    def _train_step(self, batch, epoch: int) -> Tuple[Dict[str, float], int]:
+        """One optimiser step on ``batch`` (already on the device): the loss terms summed over every
+        process, and the scenes the step saw over every process."""
+        cut_histories(batch, self.cfg)                       # young_track_rate: 0 does nothing
+        with self.precision.autocast():
+            out = self.net(batch)
+        part = self.loss_fn.partial(out.float(), batch)      # losses in float32 whatever --amp
+        counts = self.dist.all_sum(torch.stack([part[k] for k in FFINetLoss.COUNTS]).detach())
+        terms = self.loss_fn.combine(part, dict(zip(FFINetLoss.COUNTS, counts)))
+        # DDP averages gradients over processes: scale so that they sum instead
+        self.optimizer.zero_grad(set_to_none=True)
+        self.precision.scaler.scale(terms["total"] * self.dist.world_size).backward()
+        logged = self.dist.all_sum(torch.stack([terms[k].detach() for k in LOSS_KEYS]))
+        if not torch.isfinite(logged).all():
+            raise TrainingStopped(f"non-finite loss at epoch {epoch + 1}, step {self.step + 1} "
+                                  f"({dict(zip(LOSS_KEYS, logged.tolist()))}); stopped before any "
+                                  f"checkpoint was overwritten; the last good one is {self.out / 'last.pt'}")
+        self.precision.scaler.step(self.optimizer)     # a plain step unless --amp fp16
+        self.precision.scaler.update()
+        self.step += 1
+        if self.ema is not None:
+            self.ema.update(self.model, self.step)
+        n = int(self.dist.all_sum(torch.tensor(batch.num_graphs, device=self.device)))
+        return dict(zip(LOSS_KEYS, logged.tolist())), n
 
     def _log_step(self, epoch: int, values: Dict[str, float], scenes: int) -> None:
         path = self.out / "steps.csv"
@@ -472,11 +500,16 @@ class Trainer:
             if self.cfg.lr_schedule in PLANNED_SCHEDULES:
                 planned = planned_epochs(self.cfg, epoch, self.args.time_limit, elapsed, judge)
                 planned = int(self.dist.all_sum(torch.tensor(planned, device=self.device)).item()) // self.dist.world_size
+                if self.args.time_limit:                      # --min-epochs sizes the epochs it owes to fit
+                    planned = max(planned, min(self.cfg.epochs, self.args.min_epochs))
                 lr, last_fit = PLANNED_SCHEDULES[self.cfg.lr_schedule](self.cfg, epoch, planned), False
             else:
                 lr = self.cfg.lr_decayed if budget_decayed else learning_rate(self.cfg, epoch)
-            # a budget that cuts the step schedule short keeps its decayed last epoch
-            last_fit = last_fit and lr != self.cfg.lr_decayed and epoch + 1 < self.cfg.epochs
+            # a budget that cuts the step schedule short keeps its decayed last epoch; an epoch that
+            # --min-epochs still owes after this one is never the last: those were sized to fit (a
+            # margin stricter than the sizing's once decayed two of a slow CPU's three epochs)
+            owed = bool(self.args.time_limit) and epoch + 1 < self.args.min_epochs
+            last_fit = last_fit and not owed and lr != self.cfg.lr_decayed and epoch + 1 < self.cfg.epochs
             if self.dist.all_sum(torch.tensor(int(last_fit), device=self.device)).item():
                 lr, budget_decayed = self.cfg.lr_decayed, True
                 if self.dist.is_main:

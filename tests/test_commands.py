@@ -575,6 +575,25 @@ def test_min_epochs_makes_every_epoch_the_planned_number_of_batches(data_root, t
     assert len(read_csv(tmp_path / "whole" / "steps.csv")) == 24
 
 
+def test_min_epochs_decays_no_epoch_it_still_owes(data_root, tmp_path, monkeypatch):
+    """Under --time-limit the budget decays the epoch after which another might not fit; the epochs
+    --min-epochs still owes were sized to fit, so none of them is made that last epoch. Here the budget
+    says "last" before every epoch it can judge (as its 15 % margin once did on a slow CPU, decaying the
+    second of three): with --min-epochs 3 the third epoch is the first decayed one, and those after it
+    stay decayed; without, the second."""
+    from ffinet_pyg import train
+
+    monkeypatch.setattr(train, "budget_plan", lambda limit, elapsed, seconds, margin=0.15: (False, bool(seconds)))
+    args = ["--data-root", data_root, "--epochs", 4, *SMALL, "--time-limit", 1e6]
+    lrs = {}
+    for m in (3, 1):
+        res = run_module("ffinet_pyg.train", *args, "--out", tmp_path / f"m{m}", "--min-epochs", m)
+        assert res.returncode == 0, res.stderr
+        lrs[m] = [float(r["lr"]) for r in read_csv(tmp_path / f"m{m}" / "metrics.csv")]
+    assert lrs[3] == [1e-3, 1e-3, 1e-4, 1e-4]
+    assert lrs[1] == [1e-3, 1e-4, 1e-4, 1e-4]
+
+
 @pytest.mark.parametrize("rate", [0.2, 0.0])
 def test_training_cuts_young_tracks_and_validation_never_does(data_root, tmp_path, monkeypatch, rate):
     """``young_track_rate`` reaches the training steps (the default cuts agents in every epoch) and
@@ -607,3 +626,23 @@ def test_training_cuts_young_tracks_and_validation_never_does(data_root, tmp_pat
     # validation after each of the 2 epochs sees the same val split with the same observed steps
     # (a random cut would differ between them)
     assert len(seen) >= 2 and len(seen) % 2 == 0 and seen[:len(seen) // 2] == seen[len(seen) // 2:]
+
+
+def test_short_run_batch_size_splits_the_batches_of_shrunk_epochs_only(data_root, tmp_path, monkeypatch):
+    """``short_run_batch_size``: once --min-epochs has shrunk the epochs (here forced to 1 batch of 4
+    scenes from the second epoch on), every loaded batch trains as steps of at most 2 scenes; the
+    first epoch, whole, trains a step a batch. The epochs' batches and scenes stay the loader's."""
+    from ffinet_pyg import train
+
+    monkeypatch.setattr(train, "epoch_batches", lambda *a, **k: 1)
+    run = tmp_path / "run"
+    res = run_module("ffinet_pyg.train", "--data-root", data_root, "--epochs", 3, "--hidden", "32",
+                     "--batch-size", 4, "--short-run-batch-size", 2, "--no-progress", "--time-limit", 1e6,
+                     "--min-epochs", 3, "--out", run)
+    assert res.returncode == 0, res.stderr
+    steps = read_csv(run / "steps.csv")
+    assert [(int(r["epoch"]), int(r["scenes"])) for r in steps] == [(1, 4), (1, 4), (2, 2), (2, 2), (3, 2), (3, 2)]
+    assert [int(r["step"]) for r in steps] == list(range(1, 7))
+    rows = read_csv(run / "metrics.csv")
+    assert [(int(float(r["train_batches"])), int(float(r["train_scenes"]))) for r in rows] == [(2, 8), (1, 4), (1, 4)]
+    assert [int(r["step"]) for r in rows] == [2, 4, 6]

@@ -321,3 +321,46 @@ def test_loader_workers_auto_feeds_a_gpu_and_keeps_cpu_runs_as_they_were(monkeyp
     for bad in ("-1", "two", ""):
         with pytest.raises(argparse.ArgumentTypeError):
             workers_count(bad)
+
+
+def test_step_batches_split_a_batch_into_consecutive_runs_of_its_scenes():
+    """``Trainer._step_batches``: a loaded batch is one step, or, once --min-epochs has shrunk the
+    epochs and ``short_run_batch_size`` is below the batch size, ceil(batch / short) steps whose
+    scenes, in order, are the batch's (checked against the scenes themselves); a batch holding fewer
+    scenes than that count stays one step."""
+    from types import SimpleNamespace
+
+    from torch_geometric.data import Batch, HeteroData
+
+    from ffinet_pyg.config import FFINetConfig
+    from ffinet_pyg.runtime.devices import Distributed
+    from ffinet_pyg.train import Trainer
+
+    def scene(i):
+        d = HeteroData()
+        d["agent"].x = torch.full((i + 1, 3), float(i))
+        d["lane"].x = torch.full((2 * i + 1, 2), float(-i))
+        d["agent", "a2a", "agent"].edge_index = torch.tensor([[0], [i]])
+        d.scenario_id = f"s{i}"
+        return d
+
+    scenes = [scene(i) for i in range(5)]
+    batch = Batch.from_data_list(scenes)
+    trainer = SimpleNamespace(cfg=FFINetConfig(batch_size=32, short_run_batch_size=16), epoch_batches=3,
+                              dist=Distributed(), device=torch.device("cpu"))
+    parts = Trainer._step_batches(trainer, batch)
+    assert [p.num_graphs for p in parts] == [2, 3]
+    got = [d for p in parts for d in p.to_data_list()]
+    assert [d.scenario_id for d in got] == [d.scenario_id for d in scenes]
+    for d, ref in zip(got, scenes):
+        for key in ("agent", "lane"):
+            assert torch.equal(d[key].x, ref[key].x)
+        assert torch.equal(d["agent", "a2a", "agent"].edge_index, ref["agent", "a2a", "agent"].edge_index)
+    trainer.cfg.short_run_batch_size = 12                  # ceil(32 / 12) = 3 steps
+    assert [p.num_graphs for p in Trainer._step_batches(trainer, batch)] == [2, 1, 2]
+    one = Batch.from_data_list(scenes[:1])
+    assert Trainer._step_batches(trainer, one) == [one]    # fewer scenes than steps
+    trainer.epoch_batches = None                           # epochs not shrunk: a step a batch
+    assert Trainer._step_batches(trainer, batch) == [batch]
+    trainer.epoch_batches, trainer.cfg.short_run_batch_size = 3, 0
+    assert Trainer._step_batches(trainer, batch) == [batch]
