@@ -52,8 +52,8 @@ from .sim.scenarios import GENERATOR_VERSION
 #: and every real-scene figure but Austin's pedestrians gained (``docs/measurements.md``, "batch 32").
 #: Where the budget fits fewer whole epochs than ``MIN_EPOCHS`` (a slow CPU), a batch of 32 takes two
 #: optimiser steps of 16 (``short_run_batch_size``): there the steps, not the scenes a second, are
-#: what is short (a 4-minute budget here, seeds 0 and 1: 141-144 steps of 32 against 274-306 of
-#: 16; ``docs/measurements.md``, "a slow CPU at batch 32").
+#: what is short (a 4-minute budget here, seeds 0-2: holdout minFDE(1) 7.75 against 8.60 m, 289-313
+#: steps against 141-216; ``docs/measurements.md``, "a slow CPU at batch 32").
 #: the main job trains at least this many epochs whatever the CPU: where whole epochs would not fit
 #: its budget, each is a random subset of the training scenes (``train --min-epochs``)
 MIN_EPOCHS = 3
