@@ -343,7 +343,7 @@ class Trainer:
         bar = tqdm(self.train_loader, desc=f"epoch {epoch + 1}/{self.cfg.epochs}", unit="batch",
                    total=min(full, self.epoch_batches or full),
                    disable=not self.dist.is_main or self.args.no_progress, dynamic_ncols=True)
-        steps = 0
+        steps, split_from, val_seconds = 0, None, 0.0      # split_from: (batches, seconds) when steps split
         for loaded in bar:
             # short_run_batch_size: where --min-epochs shrank the epochs, a batch takes several steps
             for batch in self._step_batches(loaded):
@@ -357,13 +357,24 @@ class Trainer:
                     self._log_step(epoch, values, n)
                     bar.set_postfix(loss=f"{values['total']:.3f}", scenes_s=f"{scenes / (time.perf_counter() - start):.1f}")
             batches += 1
-            if probe and self.epoch_batches is None and batches % probe == 0 and batches < full:
-                per_batch = (time.perf_counter() - start) / batches
-                self._size_epochs(self.args.time_limit - (start - self.run_start), per_batch,
-                                  VAL_COST_RATIO * n_val * per_batch / self.cfg.batch_size, self.args.min_epochs,
-                                  done=batches)
-                if self.epoch_batches is not None:
-                    bar.total = self.epoch_batches
+            if probe and batches % probe == 0 and batches < full:
+                # the first probe that shrinks the epochs judges the rate so far; where batches then
+                # take several steps (short_run_batch_size), later probes judge them again at the rate
+                # of the split batches alone, which the first could not see
+                now = time.perf_counter() - start
+                per_batch = None
+                if self.epoch_batches is None:
+                    per_batch = now / batches
+                    val_seconds = VAL_COST_RATIO * n_val * per_batch / self.cfg.batch_size
+                elif split_from is not None and batches > split_from[0]:
+                    per_batch = (now - split_from[1]) / (batches - split_from[0])
+                if per_batch is not None:
+                    self._size_epochs(self.args.time_limit - (start - self.run_start), per_batch, val_seconds,
+                                      self.args.min_epochs, done=batches)
+                    if self.epoch_batches is not None:
+                        bar.total = self.epoch_batches
+                        if split_from is None and self._splits_batches():
+                            split_from = (batches, now)
             if self.epoch_batches is not None and batches >= self.epoch_batches:
                 break                     # every process stops at the same batch: the count is shared
         bar.close()
@@ -373,16 +384,20 @@ class Trainer:
                    train_seconds=elapsed)
         return row
 
+    def _splits_batches(self) -> bool:
+        """Whether a loaded batch now takes several steps (:meth:`_step_batches`)."""
+        small = self.cfg.short_run_batch_size
+        return bool(small) and self.epoch_batches is not None and small < self.cfg.batch_size
+
     def _step_batches(self, batch) -> List:
         """The optimiser steps one loaded batch is trained as: itself, or, where ``--min-epochs`` has
         shrunk the epochs (``self.epoch_batches`` set) and ``cfg.short_run_batch_size`` is smaller
         than the batch, consecutive runs of its scenes of at most that many each. Every process
         takes as many steps (the count comes from ``cfg.batch_size``; a process whose batch holds
         fewer scenes than that count trains its batch as one step, and then so does every process)."""
-        small = self.cfg.short_run_batch_size
-        if not small or self.epoch_batches is None or small >= self.cfg.batch_size:
+        if not self._splits_batches():
             return [batch]
-        parts = math.ceil(self.cfg.batch_size / small)
+        parts = math.ceil(self.cfg.batch_size / self.cfg.short_run_batch_size)
         short = int(self.dist.all_sum(torch.tensor(int(batch.num_graphs < parts), device=self.device)).item())
         if short:
             return [batch]

@@ -646,3 +646,37 @@ def test_short_run_batch_size_splits_the_batches_of_shrunk_epochs_only(data_root
     rows = read_csv(run / "metrics.csv")
     assert [(int(float(r["train_batches"])), int(float(r["train_scenes"]))) for r in rows] == [(2, 8), (1, 4), (1, 4)]
     assert [int(r["step"]) for r in rows] == [2, 4, 6]
+
+
+def test_first_epoch_is_sized_again_once_its_batches_split(tmp_path, monkeypatch):
+    """The first epoch's probe shrinks the epochs at the rate of whole-batch steps; once batches split
+    (``short_run_batch_size``) the next probe sizes them again at the split batches' own rate, so the
+    first epoch too ends where the new size says. Here (20 batches of 2 scenes, a probe every 5) the
+    sizing is forced to 18 batches, then 12: the first epoch trains 5 whole batches and 7 split ones."""
+    from ffinet_pyg import train
+    from ffinet_pyg.data.synthetic import write_synthetic_scenario
+
+    root = tmp_path / "data"
+    for split, n in (("train", 40), ("val", 2)):
+        (root / split).mkdir(parents=True)
+        for i in range(n):
+            write_synthetic_scenario(root / split, f"{split}-{i:03d}", seed=i, num_agents=4, num_roads=1,
+                                     segments_per_lane=3)
+    sizes, calls = iter([18, 12]), []
+
+    def planned(epochs, remaining, per_batch, full, val):
+        calls.append(per_batch)
+        return next(sizes, 12)
+
+    monkeypatch.setattr(train, "epoch_batches", planned)
+    run = tmp_path / "run"
+    res = run_module("ffinet_pyg.train", "--data-root", root, "--epochs", 2, "--hidden", "32",
+                     "--batch-size", 2, "--short-run-batch-size", 1, "--no-progress", "--time-limit", 1e6,
+                     "--min-epochs", 2, "--out", run)
+    assert res.returncode == 0, res.stderr
+    assert "each epoch is 18 batches" in res.stdout and "each epoch is 12 batches" in res.stdout
+    rows = read_csv(run / "metrics.csv")
+    assert [int(float(r["train_batches"])) for r in rows] == [12, 12]
+    steps = read_csv(run / "steps.csv")
+    assert [int(r["scenes"]) for r in steps if r["epoch"] == "1"] == [2] * 5 + [1] * 14
+    assert len(calls) >= 2 and all(c > 0 for c in calls)

@@ -348,6 +348,7 @@ def test_step_batches_split_a_batch_into_consecutive_runs_of_its_scenes():
     batch = Batch.from_data_list(scenes)
     trainer = SimpleNamespace(cfg=FFINetConfig(batch_size=32, short_run_batch_size=16), epoch_batches=3,
                               dist=Distributed(), device=torch.device("cpu"))
+    trainer._splits_batches = lambda: Trainer._splits_batches(trainer)
     parts = Trainer._step_batches(trainer, batch)
     assert [p.num_graphs for p in parts] == [2, 3]
     got = [d for p in parts for d in p.to_data_list()]
