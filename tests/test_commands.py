@@ -675,6 +675,7 @@ def test_first_epoch_is_sized_again_once_its_batches_split(tmp_path, monkeypatch
                      "--min-epochs", 2, "--out", run)
     assert res.returncode == 0, res.stderr
     assert "each epoch is 18 batches" in res.stdout and "each epoch is 12 batches" in res.stdout
+    assert res.stdout.count("would not fit") == 1 and "re-sized: each epoch is 12 batches" in res.stdout
     rows = read_csv(run / "metrics.csv")
     assert [int(float(r["train_batches"])) for r in rows] == [12, 12]
     steps = read_csv(run / "steps.csv")

@@ -407,6 +407,42 @@ def test_vehicle_turns_on_circular_arcs():
         assert abs(sp - v) < 0.05 * v
 
 
+def test_pedestrian_speed_bands_against_brute_force():
+    """``sim stats``' pedestrian speeds: 0.5 s chords with both ends observed, each track's median over
+    them (tracks of 10 chords or more), and the share in each band, checked against a plain-Python
+    reading; vehicles are not counted, a strolling and a fast walker land in their bands."""
+    from ffinet_pyg.data.av2_reader import OBJECT_TYPES
+    from ffinet_pyg.sim.stats import PED_BANDS, PED_CHORD, _bands, pedestrian_speeds
+
+    rng = np.random.default_rng(0)
+    s, dt = 60, 0.1
+    speeds = [0.5, 2.0, 1.2, 9.0]
+    pos = np.stack([np.cumsum(np.full((s, 2), v * dt / np.sqrt(2)), 0) for v in speeds])
+    pos[:3] += rng.normal(0, 0.01, (3, s, 2))                       # a little tracker noise
+    types = np.array([OBJECT_TYPES.index(k) for k in ("pedestrian", "pedestrian", "pedestrian", "vehicle")])
+    valid = np.ones((4, s), bool)
+    valid[1, 20:25] = False                                         # a gap
+    valid[2, 12:] = False                                           # too short for a median (7 chords)
+    out = pedestrian_speeds(pos, valid, types)
+
+    chords, medians = [], []
+    for i in range(3):
+        mine = [float(np.linalg.norm(pos[i, t + PED_CHORD] - pos[i, t])) / (PED_CHORD * dt)
+                for t in range(s - PED_CHORD) if valid[i, t] and valid[i, t + PED_CHORD]]
+        chords += mine
+        if len(mine) >= 10:
+            medians.append(float(np.median(mine)))
+    assert np.allclose(sorted(out["ped_speed"]), sorted(chords))
+    assert np.allclose(out["ped_track_speed"], medians) and len(medians) == 2
+    assert abs(medians[0] - 0.5) < 0.05 and abs(medians[1] - 2.0) < 0.05
+    band = lambda v: sum(v >= e for e in PED_BANDS)                 # noqa: E731
+    want = np.bincount([band(v) for v in chords], minlength=len(PED_BANDS) + 1) / len(chords)
+    assert np.allclose(_bands(out["ped_speed"]), want)
+    assert _bands(out["ped_track_speed"]) == [0.0, 0.5, 0.0, 0.5, 0.0]
+    assert _bands([]) is None
+    assert pedestrian_speeds(pos[3:], valid[3:], types[3:]) == {"ped_speed": [], "ped_track_speed": []}
+
+
 def test_junction_approaches_match_a_brute_force_reading():
     """``sim stats``' junction approaches: fast vehicles only (not slow ones, pedestrians, or tracks
     without a full future), an intersection node ahead in each vehicle's own heading frame, and the

@@ -232,7 +232,7 @@ def test_main_job_end_to_end(tmp_path, monkeypatch):
 
     data = tmp_path / "data" / f"sumo-v{GENERATOR_VERSION}"
     assert (out / "run" / "best.pt").is_file() and (data / "generation.json").is_file()
-    assert json.loads((data / "generation.json").read_text())["generator"] == GENERATOR_VERSION == 9
+    assert json.loads((data / "generation.json").read_text())["generator"] == GENERATOR_VERSION == 10
 
 
 def _foreign_folder(split_dir, name="user-scene"):
@@ -403,10 +403,11 @@ def test_stats_columns_named_apart():
     assert root_labels(["a/val", "b/train"]) == ["val", "train"]
 
 
-def test_runners_share_and_speed(tmp_path):
-    """Version 6: with ``runner_share`` 1 every pedestrian that sets off runs at 0.9x a top speed drawn
-    from ``runner_speeds``; with 0 none runs faster than SUMO's walk; the draw is reproducible and bad
-    values are refused."""
+def test_runner_and_stroller_shares_and_speeds(tmp_path):
+    """Versions 6 and 10: with ``runner_share`` 1 every pedestrian that sets off runs at 0.9x a top speed
+    drawn from ``runner_speeds``, with ``stroller_share`` 1 every one strolls at 0.9x one drawn from
+    ``stroller_speeds``; with both 0 each walks at SUMO's own 1.0-2.0 m/s; the draws are reproducible
+    and bad values are refused."""
     import subprocess
 
     from ffinet_pyg.sim.network import sumo_home
@@ -418,22 +419,29 @@ def test_runners_share_and_speed(tmp_path):
                    check=True, capture_output=True)
     routes = make_routes(net, tmp_path, np.random.default_rng(2), 150.0, 1.0)
 
-    def pedestrian_speeds(share, speeds=(4.0, 5.0)):
-        tracks = simulate(net, routes, 150.0, 7, tmp_path / "sumo.log", runner_share=share, runner_speeds=speeds)
+    def pedestrian_speeds(**shares):
+        tracks = simulate(net, routes, 150.0, 7, tmp_path / "sumo.log", runner_speeds=(4.0, 5.0),
+                          stroller_speeds=(0.4, 0.6), **shares)
         peds = [i for i, k in enumerate(tracks.object_type) if k == "pedestrian"]
         assert len(peds) >= 5
         speed = np.linalg.norm(tracks.velocity, axis=-1)
         # each pedestrian's speed while it moves (it may wait at a crossing)
-        return np.array([np.median(speed[i][tracks.valid[i] & (speed[i] > 0.5)]) for i in peds
-                         if (tracks.valid[i] & (speed[i] > 0.5)).sum() >= 20])
+        return np.array([np.median(speed[i][tracks.valid[i] & (speed[i] > 0.2)]) for i in peds
+                         if (tracks.valid[i] & (speed[i] > 0.2)).sum() >= 20])
 
-    walk, run = pedestrian_speeds(0.0), pedestrian_speeds(1.0)
-    assert walk.size and run.size
-    assert walk.max() < 2.0 and 1.0 < np.median(walk)
+    walk, run = pedestrian_speeds(), pedestrian_speeds(runner_share=1.0)
+    stroll = pedestrian_speeds(stroller_share=1.0)
+    assert walk.size and run.size and stroll.size
+    assert 1.0 < walk.min() and walk.max() < 2.0
     assert 0.8 * 4.0 < run.min() and run.max() < 5.0
-    assert np.array_equal(run, pedestrian_speeds(1.0))
-    for kw in ({"runner_share": 1.5}, {"runner_share": -0.1}, {"runner_speeds": (5.0, 4.0)}, {"runner_speeds": (0.0, 4.0)}):
-        with pytest.raises(ValueError, match="runner_"):
+    assert 0.8 * 0.4 < stroll.min() and stroll.max() < 0.6
+    assert np.array_equal(run, pedestrian_speeds(runner_share=1.0))
+    assert np.array_equal(stroll, pedestrian_speeds(stroller_share=1.0))
+    half = pedestrian_speeds(stroller_share=0.5)            # some stroll, the rest walk at SUMO's speed
+    assert (half < 0.6).any() and (half > 1.0).any() and not ((half >= 0.6) & (half <= 1.0)).any()
+    for kw in ({"runner_share": 1.5}, {"runner_share": -0.1}, {"runner_speeds": (5.0, 4.0)}, {"runner_speeds": (0.0, 4.0)},
+               {"stroller_share": 1.5}, {"stroller_speeds": (0.0, 1.0)}, {"runner_share": 0.6, "stroller_share": 0.6}):
+        with pytest.raises(ValueError, match="runner_|stroller_"):
             simulate(net, routes, 10.0, 7, tmp_path / "sumo.log", **kw)
 
 

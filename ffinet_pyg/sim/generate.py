@@ -117,6 +117,15 @@ class GeneratorRules:
     runner_share: float = 0.0
     #: m/s: a runner's top speed, drawn uniformly (SUMO's walking model then moves it at about 0.9x)
     runner_speeds: Tuple[float, float] = (3.0, 6.0)
+    #: chance that a pedestrian strolls (v1-v9: 0). SUMO walks every pedestrian at 1.1-1.5 m/s (a
+    #: moving track's median speed: 10th-90th percentile), and 0.3 % of version 9's pedestrian tracks
+    #: have a median between 0.2 and 0.8 m/s; in the three shared real scenes 3 of 16 do, and 10-17 % of
+    #: their pedestrians' time is spent at 0.2-0.8 m/s against version 9's 0.5 %. A model trained on
+    #: version 9 takes a pedestrian seen walking at 0.3-0.8 m/s for one about to stop (docs/simulator.md,
+    #: "Version 10")
+    stroller_share: float = 0.25
+    #: m/s: a stroller's top speed, drawn uniformly (SUMO then moves it at about 0.9x)
+    stroller_speeds: Tuple[float, float] = (0.3, 1.0)
     #: m/s^2: the most mean lateral acceleration SUMO lets a vehicle hold through a junction: each
     #: connection's speed is capped at sqrt(this x its radius) (``netgenerate`` / ``netconvert
     #: --junctions.limit-turn-speed``; v1-v7: SUMO's 5.5, under which version 7's turning vehicles
@@ -166,7 +175,7 @@ def run_job(out: str, split: str, job: int, seed: int, count: int, rules: Option
         routes = make_routes(net, work, rng, duration, density=float(rng.uniform(0.5, 1.3)) * gen.demand_scale,
                              turn_ratios=gen.turn_ratios)
         tracks = simulate(net, routes, duration, int(rng.integers(1 << 30)), work / "sumo.log", gen.imperfection,
-                          gen.runner_share, gen.runner_speeds)
+                          gen.runner_share, gen.runner_speeds, gen.stroller_share, gen.stroller_speeds)
     city = f"sumo-{info['layout']}"
     dropped: Dict[str, int] = {}
     written = skipped = 0

@@ -42,8 +42,9 @@ WINDOW = OBSERVED + FUTURE
 #: 5: speed limits of 25-40 km/h instead of 40-60; 6: pedestrian tracks without SUMO's jumps and with 0.3x the tracker noise;
 #: 7: the tracker's start-up transient, ``recording.birth_transient``; 8: junction turns capped at 3 m/s^2 of
 #: mean lateral acceleration, ``generate.GeneratorRules.turn_lateral_accel``; 9: 150 s of warm-up
-#: before the first window of every split, ``generate.GeneratorRules.warmup_s``)
-GENERATOR_VERSION = 9
+#: before the first window of every split, ``generate.GeneratorRules.warmup_s``; 10: a quarter of the
+#: pedestrians stroll at 0.3-0.9 m/s, ``generate.GeneratorRules.stroller_share``)
+GENERATOR_VERSION = 10
 
 
 @dataclass

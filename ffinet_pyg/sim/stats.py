@@ -10,6 +10,9 @@ depth: a dataset root, one split, one scenario), read with the package's own rea
 * the jitter of stationary objects (tracks that stay within 1 m of their mean), over their
   first 10 observed steps: the RMS distance of the positions from their mean, the mean movement
   from step to step, the lag-1 autocorrelation of the deviations; and the spread of their headings (a tracker's noise, which a perfect simulator lacks);
+* pedestrian speeds by band (0-0.2, 0.2-0.8, 0.8-1.5, 1.5-3, over 3 m/s, over 0.5 s chords): the share of
+  observed time in each, and of tracks whose median speed lies in it (standing, strolling, walking,
+  fast walking, running: a walking model that moves every pedestrian at one pace shows here);
 * lane segments and lane nodes (``(lane_points - 1)`` a segment at the paper's 10 points) per scene.
 
 Distributions are printed as median and the 10th / 90th percentiles; ``--out`` writes the
@@ -54,6 +57,10 @@ STARTUP_MOVING = {"vehicle": 4.0, "pedestrian": 0.5}
 #: acceleration (speed x heading rate between chords TURN_SPAN apart) and its median speed where the
 #: heading rate exceeds TURN_RATE rad/s
 TURN_SPAN, TURN_MOVING, TURN_ANGLE, TURN_RATE = 5, 3.0, np.radians(45.0), 0.2
+#: pedestrian speed bands: band edges (m/s) over PED_CHORD-step chords (0.5 s, which smooths a gait's
+#: swing and a tracker's noise); a track's median band counts tracks of at least PED_MIN_CHORDS chords
+PED_BANDS, PED_CHORD, PED_MIN_CHORDS = (0.2, 0.8, 1.5, 3.0), 5, 10
+PED_BAND_NAMES = ("0-0.2", "0.2-0.8", "0.8-1.5", "1.5-3", "3+")
 
 
 class StatsError(ValueError):
@@ -120,6 +127,7 @@ def scene_stats(scenario_dir: Path) -> Dict:
     rough = track_roughness(pos, valid, scen.object_type)
     startup = track_startup(pos, valid, scen.object_type, scen.track_id)
     turns = vehicle_turns(pos, valid, scen.object_type)
+    peds = pedestrian_speeds(pos, valid, scen.object_type)
 
     types = {OBJECT_TYPES[t]: int((scen.object_type == t).sum()) for t in np.unique(scen.object_type)}
     cats = {CATEGORIES[c]: int((scen.category == c).sum()) for c in np.unique(scen.category) if 0 <= c < 4}
@@ -129,7 +137,7 @@ def scene_stats(scenario_dir: Path) -> Dict:
         "lanes": int(lanes.num_lanes), "lane_nodes": int(lanes.num_lanes * (LANE_POINTS - 1)),
         "track_length": n_obs.tolist(), "speed": speed.tolist(), "accel": accel.tolist(),
         "heading_rate": heading_rate.tolist(), "jitter": jitter.tolist(), "jitter_ac1": jitter_ac1.tolist(), "jitter_step": jitter_step.tolist(), "heading_spread": heading_spread.tolist(),
-        **rough, **startup, **turns,
+        **rough, **startup, **turns, **peds,
     }
 
 
@@ -211,6 +219,34 @@ def track_roughness(pos: np.ndarray, valid: np.ndarray, object_type: np.ndarray)
     return out
 
 
+def pedestrian_speeds(pos: np.ndarray, valid: np.ndarray, object_type: np.ndarray) -> Dict[str, List[float]]:
+    """Pedestrian speeds over :data:`PED_CHORD`-step chords (m/s): every chord with both ends observed
+    (``ped_speed``) and each track's median over them (``ped_track_speed``, tracks of at least
+    :data:`PED_MIN_CHORDS` chords)."""
+    k = PED_CHORD
+    out: Dict[str, List[float]] = {"ped_speed": [], "ped_track_speed": []}
+    ped = object_type == OBJECT_TYPES.index("pedestrian")
+    if not ped.any() or pos.shape[1] <= k:
+        return out
+    p, v = pos[ped], valid[ped]
+    ok = v[:, k:] & v[:, :-k]
+    speed = np.linalg.norm(p[:, k:] - p[:, :-k], axis=-1) / (k * DT)
+    out["ped_speed"] = speed[ok].tolist()
+    long_enough = ok.sum(1) >= PED_MIN_CHORDS
+    if long_enough.any():
+        out["ped_track_speed"] = np.nanmedian(np.where(ok, speed, np.nan)[long_enough], axis=1).tolist()
+    return out
+
+
+def _bands(values: Sequence[float]) -> Optional[List[float]]:
+    """The share of ``values`` in each :data:`PED_BANDS` band (None for none)."""
+    v = np.asarray(values, dtype=float)
+    if not len(v):
+        return None
+    counts = np.bincount(np.searchsorted(np.asarray(PED_BANDS), v, side="right"), minlength=len(PED_BANDS) + 1)
+    return (counts / len(v)).tolist()
+
+
 def _dist(values: Sequence[float]) -> Optional[Dict[str, float]]:
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
@@ -265,6 +301,8 @@ def dataset_stats(root: Path, max_scenes: Optional[int] = None, progress: bool =
         **{f"track_roughness_{t}_{m}_m": _dist(cat(f"rough_{t}_{m}")) for t in ROUGH_TYPES for m in ("moving", "standing")},
         **{f"startup_{k}_{t}": _dist(cat(f"startup_{k}_{t}")) for t in STARTUP_MOVING for k in ("first", "peak")},
         "turn_lateral_accel": _dist(cat("turn_lateral_accel")), "turn_speed": _dist(cat("turn_speed")),
+        "pedestrian_speed_bands": _bands(cat("ped_speed")), "pedestrian_track_speed_bands": _bands(cat("ped_track_speed")),
+        "pedestrian_tracks": len(cat("ped_track_speed")),
         **{f"jump_share_{t}_{m}": _share(cat(f"jump_{t}_{m}"), JUMP_CHANGE) for t in ROUGH_TYPES for m in ("moving", "standing")},
         "lanes_per_scene": _dist([s["lanes"] for s in scenes]),
         "lane_nodes_per_scene": _dist([s["lane_nodes"] for s in scenes]),
@@ -318,6 +356,10 @@ def format_stats(results: List[Dict]) -> str:
                                                            else f"{100 * r[f'jump_share_{t}_{m}']:.1f} %" for r in results])
     rows.append(["vehicle turns (tracks)"] + [str(r["turn_lateral_accel"]["n"]) if r.get("turn_lateral_accel") else "0"
                                               for r in results])
+    bands = "/".join(PED_BAND_NAMES)
+    for key, label in (("pedestrian_speed_bands", "time"), ("pedestrian_track_speed_bands", "tracks by median")):
+        rows.append([f"pedestrians, {label} at {bands} m/s (%)"] + [
+            "-" if r.get(key) is None else "/".join(f"{100 * x:.0f}" for x in r[key]) for r in results])
     rows.append(["scenes with an AV track"] + [f"{100 * r['av_share']:.0f} %" for r in results])
     rows.append(["stationary objects / scene"] + [f"{r['stationary_per_scene']:.1f}" for r in results])
     for c in CATEGORIES:

@@ -198,26 +198,34 @@ def smooth_pedestrian_jumps(position: np.ndarray, valid: np.ndarray, kinds: Sequ
 
 def simulate(net: Path, routes: List[Path], duration: float, seed: int, log: Path,
              imperfection: Optional[float] = None, runner_share: float = 0.0,
-             runner_speeds: Tuple[float, float] = (3.0, 6.0)) -> Tracks:
+             runner_speeds: Tuple[float, float] = (3.0, 6.0), stroller_share: float = 0.0,
+             stroller_speeds: Tuple[float, float] = (0.3, 1.0)) -> Tracks:
     """Run SUMO through libsumo and read every state; SUMO's messages go to ``log``.
     ``imperfection``: the car-following model's driver imperfection ``sigma`` for every vehicle
     (Krauss' random dawdling; SUMO's default 0.5), ``None`` keeps SUMO's. ``runner_share``: the
     chance that a pedestrian, as it sets off, is a runner, whose top speed is drawn uniformly from
-    ``runner_speeds`` (m/s; SUMO's walkers then move at about 0.9x it; every other pedestrian keeps
-    SUMO's walking speed, 1.2-1.5 m/s). Drawn from ``seed``, so a run is reproducible."""
-    if not 0.0 <= runner_share <= 1.0:
-        raise ValueError(f"runner_share must lie in [0, 1], got {runner_share}")
-    lo, hi = runner_speeds
-    if not 0.0 < lo <= hi:
-        raise ValueError(f"runner_speeds must be (low, high) with 0 < low <= high, got {runner_speeds}")
+    ``runner_speeds`` (m/s; SUMO's walkers then move at about 0.9x it). ``stroller_share``: the chance
+    that a pedestrian who does not run strolls, its top speed drawn uniformly from ``stroller_speeds``
+    (the same 0.9x). Every other pedestrian keeps SUMO's walking speed, 1.1-1.5 m/s. Drawn from
+    ``seed`` on a stream of their own, so a run is reproducible, and with both shares 0 no draw is
+    made (the traffic of every earlier version is unchanged)."""
+    for name, share, (lo, hi) in (("runner", runner_share, runner_speeds), ("stroller", stroller_share, stroller_speeds)):
+        if not 0.0 <= share <= 1.0:
+            raise ValueError(f"{name}_share must lie in [0, 1], got {share}")
+        if not 0.0 < lo <= hi:
+            raise ValueError(f"{name}_speeds must be (low, high) with 0 < low <= high, got {(lo, hi)}")
+    if runner_share + stroller_share > 1.0:
+        raise ValueError(f"runner_share + stroller_share must be at most 1, got {runner_share} + {stroller_share}")
     with output_to(log):
-        tracks = _simulate(net, routes, duration, seed, log, imperfection, runner_share, (lo, hi))
+        tracks = _simulate(net, routes, duration, seed, log, imperfection, runner_share, tuple(runner_speeds),
+                           stroller_share, tuple(stroller_speeds))
     tracks.warnings = count_warnings(log)
     return tracks
 
 
 def _simulate(net: Path, routes: List[Path], duration: float, seed: int, log: Path,
-              imperfection: Optional[float], runner_share: float, runner_speeds: Tuple[float, float]) -> Tracks:
+              imperfection: Optional[float], runner_share: float, runner_speeds: Tuple[float, float],
+              stroller_share: float = 0.0, stroller_speeds: Tuple[float, float] = (0.3, 1.0)) -> Tracks:
     traci = import_libsumo()
     runners = np.random.default_rng([seed, 6])     # its own stream: no other draw moves
     from libsumo import constants as tc
@@ -248,8 +256,13 @@ def _simulate(net: Path, routes: List[Path], duration: float, seed: int, log: Pa
                 lengths.append(traci.vehicle.getLength(vid))
             for pid in traci.simulation.getDepartedPersonIDList():
                 traci.person.subscribe(pid, variables)
-                if runner_share and runners.random() < runner_share:
-                    traci.person.setSpeed(pid, float(runners.uniform(*runner_speeds)))
+                if runner_share or stroller_share:
+                    # one draw says who runs, who strolls and who walks at SUMO's own speed
+                    u = runners.random()
+                    if u < runner_share:
+                        traci.person.setSpeed(pid, float(runners.uniform(*runner_speeds)))
+                    elif u < runner_share + stroller_share:
+                        traci.person.setSpeed(pid, float(runners.uniform(*stroller_speeds)))
                 index[pid] = len(kinds)
                 kinds.append("pedestrian")
                 lengths.append(0.0)
