@@ -118,8 +118,8 @@ class GeneratorRules:
     #: m/s: a runner's top speed, drawn uniformly (SUMO's walking model then moves it at about 0.9x)
     runner_speeds: Tuple[float, float] = (3.0, 6.0)
     #: chance that a pedestrian strolls (v1-v9: 0). SUMO walks every pedestrian at 1.1-1.5 m/s (a
-    #: moving track's median speed: 10th-90th percentile), and 0.3 % of version 9's pedestrian tracks
-    #: have a median between 0.2 and 0.8 m/s; in the three shared real scenes 3 of 16 do, and 10-17 % of
+    #: moving track's median speed: 10th-90th percentile), and 0.2 % of version 9's pedestrian tracks
+    #: have a median between 0.2 and 0.8 m/s; in the three shared real scenes 4 of 16 do, and 14-17 % of
     #: their pedestrians' time is spent at 0.2-0.8 m/s against version 9's 0.5 %. A model trained on
     #: version 9 takes a pedestrian seen walking at 0.3-0.8 m/s for one about to stop (docs/simulator.md,
     #: "Version 10")
