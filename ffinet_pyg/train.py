@@ -190,7 +190,6 @@ class Trainer:
         self.best: Optional[float] = None
         #: batches an epoch, where --min-epochs made epochs shorter than the training split
         self.epoch_batches: Optional[int] = None
-        self._sizing_told = False            # the first shrinking is told in full, later ones in a line
         state = None
         if args.resume:
             state = self._resume_state()
@@ -318,12 +317,12 @@ class Trainer:
         planned = int(self.dist.all_sum(torch.tensor(planned if shrink else 0, device=self.device)).item())
         if planned:
             self.epoch_batches = planned
-            if self.dist.is_main and self._sizing_told:
-                # once told in full, a later re-sizing (the first epoch's probes, a slower spell) is one short line
+            if self.dist.is_main and current < full:
+                # epochs already shrunk and told in full: a later re-sizing (the first epoch's probes, a
+                # slower spell) is one short line
                 print(f"\n  re-sized: each epoch is {planned} batches ({seconds_per_batch:.2f} s a batch, "
                       f"{remaining:.0f} s left)", flush=True)
             elif self.dist.is_main:
-                self._sizing_told = True
                 a = self.args
                 print(f"\ntime limit of {a.time_limit:.0f} s: {epochs} more epoch(s) of {current} batches would not fit "
                       f"({seconds_per_batch:.2f} s a batch, {remaining:.0f} s left); each epoch is {planned} batches "

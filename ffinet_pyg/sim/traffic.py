@@ -205,8 +205,8 @@ def simulate(net: Path, routes: List[Path], duration: float, seed: int, log: Pat
     (Krauss' random dawdling; SUMO's default 0.5), ``None`` keeps SUMO's. ``runner_share``: the
     chance that a pedestrian, as it sets off, is a runner, whose top speed is drawn uniformly from
     ``runner_speeds`` (m/s; SUMO's walkers then move at about 0.9x it). ``stroller_share``: the chance
-    that a pedestrian who does not run strolls, its top speed drawn uniformly from ``stroller_speeds``
-    (the same 0.9x). Every other pedestrian keeps SUMO's walking speed, 1.1-1.5 m/s. Drawn from
+    that it strolls instead, its top speed drawn uniformly from ``stroller_speeds`` (the same 0.9x);
+    both shares are of all pedestrians and sum to at most 1. Every other pedestrian keeps SUMO's walking speed, 1.1-1.5 m/s. Drawn from
     ``seed`` on a stream of their own, so a run is reproducible, and with both shares 0 no draw is
     made (the traffic of every earlier version is unchanged)."""
     for name, share, (lo, hi) in (("runner", runner_share, runner_speeds), ("stroller", stroller_share, stroller_speeds)):
@@ -225,7 +225,7 @@ def simulate(net: Path, routes: List[Path], duration: float, seed: int, log: Pat
 
 def _simulate(net: Path, routes: List[Path], duration: float, seed: int, log: Path,
               imperfection: Optional[float], runner_share: float, runner_speeds: Tuple[float, float],
-              stroller_share: float = 0.0, stroller_speeds: Tuple[float, float] = (0.3, 1.0)) -> Tracks:
+              stroller_share: float, stroller_speeds: Tuple[float, float]) -> Tracks:
     traci = import_libsumo()
     runners = np.random.default_rng([seed, 6])     # its own stream: no other draw moves
     from libsumo import constants as tc
