@@ -507,3 +507,141 @@ def test_junction_approaches_match_a_brute_force_reading():
     assert s["fast_vehicles"] == len(want_j) and s["junction_ahead"]["n"] == sum(want_j)
     brake = np.asarray(want_c) < 0.7
     assert abs(s["junction_ahead"]["brake_share"] - brake[np.asarray(want_j)].mean()) < 1e-9
+
+
+def _segment_hits_box(a, b, corners):
+    """Plain geometry: does the segment a-b cross or end inside the convex quadrilateral ``corners``
+    (in order around it)?"""
+    def cross(o, p, q):
+        return (p[0] - o[0]) * (q[1] - o[1]) - (p[1] - o[1]) * (q[0] - o[0])
+
+    sides = [cross(corners[k], corners[(k + 1) % 4], b) for k in range(4)]
+    if all(v >= 0 for v in sides) or all(v <= 0 for v in sides):
+        return True
+    for k in range(4):
+        c, d = corners[k], corners[(k + 1) % 4]
+        if cross(a, b, c) * cross(a, b, d) < 0 and cross(c, d, a) * cross(c, d, b) < 0:
+            return True
+    return False
+
+
+def test_line_of_sight_against_plain_segment_geometry():
+    """An object is hidden exactly when both sight lines to the edges of its width (perpendicular to
+    the line of sight) cross a nearer occluder's box, that occluder being tall enough; checked one
+    object, occluder and step at a time on random scenes laid out so that "nearer" is unambiguous."""
+    from ffinet_pyg.sim.recording import FOOTPRINTS, OCCLUDERS, line_of_sight
+
+    rng = np.random.default_rng(3)
+    small = ["pedestrian", "cyclist", "static"]
+    hidden_any = 0
+    for trial in range(6):
+        # a ring of occluders 8-16 m out; small objects 3-6 and 24-40 m out; vehicles and buses farther,
+        # each in a band of its own, so that no two objects whose order matters are at a like distance
+        types = ["vehicle"] * 10 + ["bus"] * 2 + [small[k] for k in rng.integers(0, 3, 24)] + ["vehicle"] * 3 + ["bus"] * 3
+        n, s = len(types), 4
+        ring = np.arange(n) < 12
+        lo = np.r_[np.full(12, 8.0), np.where(np.arange(24) % 3 == 0, 3.0, 24.0), [44.0, 50.0, 56.0, 64.0, 75.0, 86.0]]
+        hi = np.r_[np.full(12, 16.0), np.where(np.arange(24) % 3 == 0, 6.0, 40.0), [46.0, 52.0, 58.0, 67.0, 78.0, 89.0]]
+        radius = rng.uniform(lo, hi, (s, n)).T
+        angle = rng.uniform(-0.6, 0.6, (n, s))
+        ego = rng.normal(0, 5, (s, 2))
+        pos = ego[None] + radius[..., None] * np.stack([np.cos(angle), np.sin(angle)], -1)
+        head = rng.uniform(-np.pi, np.pi, (n, s))
+        present = rng.random((n, s)) < 0.9
+        got = line_of_sight(pos, head, present, types, ego)
+        for i in np.flatnonzero(~ring):
+            for t in range(s):
+                d = pos[i, t] - ego[t]
+                normal = np.array([-d[1], d[0]]) / np.linalg.norm(d)
+                w = FOOTPRINTS[types[i]][1] / 2
+                edges = [pos[i, t] + w * normal, pos[i, t] - w * normal]
+                want = False
+                for j in range(n):
+                    if j == i or types[j] not in OCCLUDERS or not present[j, t]:
+                        continue
+                    if FOOTPRINTS[types[j]][2] + 0.2 < FOOTPRINTS[types[i]][2]:
+                        continue
+                    if np.linalg.norm(pos[j, t] - ego[t]) >= np.linalg.norm(d):
+                        continue
+                    L, W, _ = FOOTPRINTS[types[j]]
+                    c, sn = np.cos(head[j, t]), np.sin(head[j, t])
+                    corners = [pos[j, t] + np.array([c * x - sn * y, sn * x + c * y])
+                               for x, y in ((L / 2, W / 2), (L / 2, -W / 2), (-L / 2, -W / 2), (-L / 2, W / 2))]
+                    if all(_segment_hits_box(ego[t], e, corners) for e in edges):
+                        want = True
+                        break
+                assert got[i, t] == want, (trial, i, t, types[i])
+                hidden_any += want
+    assert hidden_any > 20                              # the scenes do hide things
+
+
+def test_coast_fills_only_short_gaps_between_seen_steps():
+    from ffinet_pyg.sim.recording import coast
+
+    rng = np.random.default_rng(4)
+    vis = rng.random((300, 40)) < 0.6
+    got = coast(vis, 3)
+    for row, out in zip(vis, got):
+        want = row.copy()
+        idx = np.flatnonzero(row)
+        for a, b in zip(idx[:-1], idx[1:]):
+            if 1 < b - a <= 4:
+                want[a + 1:b] = True
+        np.testing.assert_array_equal(out, want)
+    np.testing.assert_array_equal(coast(vis, 0), vis)
+
+
+def test_split_runs_makes_one_track_a_run_of_enough_steps():
+    import itertools
+
+    from ffinet_pyg.sim.recording import split_runs
+
+    rng = np.random.default_rng(5)
+    vis = rng.random((200, 60)) < 0.8
+    source, valid, rank = split_runs(vis, 4)
+    want = []
+    for r, row in enumerate(vis):
+        t = 0
+        for on, grp in itertools.groupby(row):
+            k = len(list(grp))
+            if on and k >= 4:
+                m = np.zeros(60, bool)
+                m[t:t + k] = True
+                want.append((r, m))
+            t += k
+    assert len(want) == len(source)
+    for (r, m), src, v in zip(want, source, valid):
+        assert r == src
+        np.testing.assert_array_equal(v, m)
+    for r in set(source.tolist()):
+        np.testing.assert_array_equal(rank[source == r], np.arange((source == r).sum()))
+
+
+def test_track_spans_against_brute_force():
+    """``sim stats``' track spans: late starts and early ends over every track with a step, young tracks
+    and short futures over those seen at the current step, checked one track at a time."""
+    from ffinet_pyg.sim.stats import SHORT_FUTURE_STEPS, YOUNG_STEPS, track_spans
+
+    rng = np.random.default_rng(6)
+    valid = np.zeros((300, 110), bool)
+    a = rng.integers(0, 110, 300)
+    b = rng.integers(0, 110, 300)
+    for r, (x, y) in enumerate(zip(np.minimum(a, b), np.maximum(a, b))):
+        valid[r, x:y + 1] = rng.random() < 0.95           # a few rows with no step at all
+    out = track_spans(valid)
+    late, early, young, short = [], [], [], []
+    for row in valid:
+        idx = np.flatnonzero(row)
+        if not len(idx):
+            continue
+        late.append(float(idx[0] > 0))
+        early.append(float(idx[-1] < 109))
+        if row[49]:
+            young.append(float(49 - idx[0] < YOUNG_STEPS))
+            short.append(float(idx[-1] - 49 <= SHORT_FUTURE_STEPS))
+    assert out["span_late_start"] == late and out["span_early_end"] == early
+    assert out["span_young"] == young and out["span_short_future"] == short
+    assert out["span_at_current"] == [float(valid[:, 49].sum())]
+    assert 0 < np.mean(young) < 1 and 0 < np.mean(short) < 1
+    # observed only (50 steps): no futures to judge
+    assert track_spans(valid[:, :50])["span_short_future"] == []

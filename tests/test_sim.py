@@ -72,6 +72,36 @@ def test_every_split_is_cut_after_the_warm_up(generated, tmp_path):
     assert short.written == len(starts) == 4 and 30.0 <= min(starts) < warm
 
 
+def test_line_of_sight_option_writes_short_gapless_tracks(tmp_path):
+    """``line_of_sight`` (an option, off): the same job's scenes with it hold tracks without gaps and
+    with unique ids, the focal agent and the AV still whole, and shorter tracks than without it; a
+    track that comes back after a gap gets an id of its own (``<id>~<k>``)."""
+    from av2.datasets.motion_forecasting.data_schema import TrackCategory
+    from av2.datasets.motion_forecasting.scenario_serialization import load_argoverse_scenario_parquet
+
+    from ffinet_pyg.sim.generate import run_job
+
+    lengths = {}
+    for on in (False, True):
+        out = tmp_path / str(on)
+        assert run_job(str(out), "val", 0, 3, 4, {"line_of_sight": on}).written == 4
+        lengths[on], split_ids = [], 0
+        for folder in folders(out / "val"):
+            scen = load_argoverse_scenario_parquet(find_scenario_files(folder)[0])
+            ids = [t.track_id for t in scen.tracks]
+            assert len(set(ids)) == len(ids)
+            for track in scen.tracks:
+                ts = np.array([st.timestep for st in track.object_states])
+                lengths[on].append(len(ts))
+                split_ids += "~" in track.track_id
+                if on:
+                    assert np.all(np.diff(ts) == 1) and len(ts) >= 10, (folder.name, track.track_id)
+                if track.category == TrackCategory.FOCAL_TRACK or track.track_id == "AV":
+                    assert len(ts) == 110
+        assert (split_ids > 0) == on
+    assert np.median(lengths[True]) < 0.8 * np.median(lengths[False]), (np.median(lengths[True]), np.median(lengths[False]))
+
+
 def _distance_to_polylines(points, lines):
     best = np.full(len(points), np.inf)
     for line in lines:
@@ -107,6 +137,7 @@ def test_files_load_with_av2_and_tracks_are_physical(generated):
             lo = np.min([ln.min(0) for ln in lines], 0) + 15.0
             hi = np.max([ln.max(0) for ln in lines], 0) - 15.0
             cats = {t.track_id: t.category for t in scen.tracks}
+            assert len(cats) == len(scen.tracks)                          # track ids are unique
             assert list(cats.values()).count(TrackCategory.FOCAL_TRACK) == 1
             av = [t for t in scen.tracks if t.track_id == "AV"]
             assert len(av) == 1 and av[0].object_type == ObjectType.VEHICLE

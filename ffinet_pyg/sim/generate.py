@@ -141,6 +141,11 @@ class GeneratorRules:
     #: agents and 1.35 scored agents a scene, its training split 32 and 2.19. After 150 s every
     #: split is cut from filled networks (docs/simulator.md, "Version 9")
     warmup_s: float = 150.0
+    #: the recording's line of sight (``recording.RecordingRules.line_of_sight``; every version: off):
+    #: objects behind nearer vehicles are not seen, and a track lost for longer than the tracker coasts
+    #: is written again as a new track when the object reappears. Measured on version 10's traffic and
+    #: not kept: trained models scored worse (docs/simulator.md, "the line of sight")
+    line_of_sight: bool = False
 
 
 def run_job(out: str, split: str, job: int, seed: int, count: int, rules: Optional[Dict] = None) -> JobResult:
@@ -148,6 +153,7 @@ def run_job(out: str, split: str, job: int, seed: int, count: int, rules: Option
     :class:`GeneratorRules` to override, for generator studies)."""
 
     from .network import bend_network, generate_network, parse_network, thin_traffic_lights
+    from .recording import RecordingRules
     from .scenarios import WINDOW, WindowRules, cut_scenarios, write_av2_scenario
     from .traffic import make_routes, simulate
 
@@ -182,7 +188,9 @@ def run_job(out: str, split: str, job: int, seed: int, count: int, rules: Option
     staging = out_dir / ".tmp"
     staging.mkdir(parents=True, exist_ok=True)
     (out_dir / split).mkdir(parents=True, exist_ok=True)
-    for cut in cut_scenarios(tracks, road, rng, f"{seed}/{split}/{job}", rules, limit=count, stats=dropped):
+    recording = RecordingRules(line_of_sight=gen.line_of_sight)
+    for cut in cut_scenarios(tracks, road, rng, f"{seed}/{split}/{job}", rules, limit=count, stats=dropped,
+                             recording=recording):
         final = out_dir / split / cut.scenario_id
         if final.exists():
             skipped += 1

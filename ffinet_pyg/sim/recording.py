@@ -36,6 +36,16 @@ tracker produced, not from the world. :func:`record` turns the agents of one win
 * **Occlusion**: each tracked agent other than the AV and the focal one is, with probability
   ``occlusion``, seen only during one random stretch of the window (parked cars, trucks and
   buildings hide traffic; the real scene has 51 fragments among its 58 tracks).
+* **Line of sight** (:func:`line_of_sight`, an option, off: measured and not kept): an object is not seen at a step
+  where, in plan view, its whole width lies behind a nearer vehicle or bus as the AV sees it (the
+  footprints of :data:`FOOTPRINTS`; a car does not hide a bus). A tracker coasts through a gap of at
+  most ``coast_steps`` (:func:`coast`) and otherwise loses the track: the object is written as a new
+  track each time it is seen again (:func:`split_runs`), as an Argoverse 2 track has no gaps. Real
+  tracks are short (the three shared real scenes: median 28-32 steps a track, 67-78 % begin after the
+  first step and 67-93 % end before the last; version 10's: 71 steps), and an object hidden behind a
+  parked car or a truck is exactly the one that appears near the road with a young track. With it
+  version 10's tracks are 41 steps long, not 73, but models trained on them scored worse on both
+  simulated holdouts and on the real scenes' focal agents (docs/simulator.md).
 * **Parked and standing objects** (:func:`parked_objects`): vehicles parked along the kerbs
   (beyond the rightmost lane's boundary), riderless bicycles and ``static`` objects there too,
   and pedestrians standing on the sidewalk strip. Each is seen for a random stretch of the
@@ -86,6 +96,21 @@ class RecordingRules:
     birth_speed: float = 0.44
     birth_omega: float = 2.5
     birth_damping: float = 0.65
+    #: the line of sight (module docstring; off in every version: measured and not kept, see
+    #: docs/simulator.md, "the line of sight") and the longest gap, in steps, a tracker coasts through
+    #: without losing the track
+    line_of_sight: bool = False
+    coast_steps: int = 5
+
+
+#: (length, width, height) in m of an object's footprint by av2 type, for the line of sight; types
+#: not listed get ``static``'s. Only :data:`OCCLUDERS` hide others
+FOOTPRINTS = {
+    "vehicle": (4.6, 1.9, 1.6), "bus": (12.0, 2.6, 3.2), "motorcyclist": (2.2, 0.8, 1.5),
+    "cyclist": (1.8, 0.6, 1.7), "pedestrian": (0.5, 0.5, 1.7), "static": (1.0, 1.0, 1.0),
+    "riderless_bicycle": (1.7, 0.5, 1.0),
+}
+OCCLUDERS = ("vehicle", "bus")
 
 
 def birth_lag(age: np.ndarray, rules: RecordingRules, dt: float = 0.1) -> np.ndarray:
@@ -204,6 +229,78 @@ def occlude(seen: np.ndarray, keep: np.ndarray, rng: np.random.Generator, rules:
     steps = np.arange(s)[None]
     stretch = (steps >= begin[:, None]) & (steps < (begin + length)[:, None])
     return np.where(hit[:, None], seen & stretch, seen)
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def line_of_sight(position: np.ndarray, heading: np.ndarray, present: np.ndarray, object_type: Sequence[str],
+                  ego: np.ndarray) -> np.ndarray:
+    r"""``[N, S]``: True where object i is hidden from the AV at ``ego [S, 2]``.
+
+    Seen from the AV, an occluder j (a type of :data:`OCCLUDERS`, ``present`` at that step, the AV
+    outside its box) spans the bearings :math:`[\beta_j + a^-_j, \beta_j + a^+_j]` of its four
+    footprint corners (``position`` is the box centre, ``heading`` its direction). Object i, at
+    distance :math:`d_i` and bearing :math:`\beta_i`, spans :math:`\beta_i \pm w_i` with
+    :math:`w_i = \arctan(W_i / 2 d_i)`, :math:`W_i` its footprint width. It is hidden when for some
+    j != i: :math:`d_j < d_i`, j is at least as tall as i less 0.2 m, and i's whole span lies inside
+    j's. Everything is [N, N, S] array arithmetic (N = 100 agents: about 1 M comparisons)."""
+    n, s = present.shape
+    hidden = np.zeros((n, s), dtype=bool)
+    occ = np.flatnonzero([t in OCCLUDERS for t in object_type])
+    if n == 0 or len(occ) == 0:
+        return hidden
+    dims = np.array([FOOTPRINTS.get(t, FOOTPRINTS["static"]) for t in object_type], dtype=float)   # [N, 3]
+    rel = position - ego[None]
+    dist = np.linalg.norm(rel, axis=-1)                                      # [N, S]
+    bearing = np.arctan2(rel[..., 1], rel[..., 0])
+    half = dims[occ, :2] / 2                                                 # [M, 2]
+    signs = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], dtype=float)
+    lx, ly = (signs[None] * half[:, None])[..., 0], (signs[None] * half[:, None])[..., 1]   # [M, 4]
+    c, sn = np.cos(heading[occ])[..., None], np.sin(heading[occ])[..., None]                # [M, S, 1]
+    cx = position[occ][..., 0:1] + c * lx[:, None] - sn * ly[:, None]                      # [M, S, 4]
+    cy = position[occ][..., 1:2] + sn * lx[:, None] + c * ly[:, None]
+    off = _wrap(np.arctan2(cy - ego[None, :, None, 1], cx - ego[None, :, None, 0]) - bearing[occ][..., None])
+    lo, hi = off.min(-1), off.max(-1)                                        # [M, S]
+    usable = present[occ] & (dist[occ] > np.linalg.norm(half, axis=1)[:, None])
+    w = np.arctan2(dims[:, 1:2] / 2, np.maximum(dist, 1e-6))                # [N, S]
+    rel_b = _wrap(bearing[None] - bearing[occ][:, None])                     # [M, N, S]
+    inside = (rel_b - w[None] >= lo[:, None]) & (rel_b + w[None] <= hi[:, None])
+    behind = dist[None] > dist[occ][:, None]
+    tall = (dims[occ, 2][:, None] + 0.2 >= dims[:, 2][None])[..., None]      # [M, N, 1]
+    other = (occ[:, None] != np.arange(n)[None])[..., None]
+    return (inside & behind & tall & other & usable[:, None]).any(0)
+
+
+def coast(visible: np.ndarray, steps: int) -> np.ndarray:
+    """``visible [N, S]`` with every gap of at most ``steps`` steps between two visible steps filled
+    (a tracker coasting through a short occlusion keeps the track)."""
+    n, s = visible.shape
+    if n == 0 or steps <= 0:
+        return visible.copy()
+    idx = np.arange(s)
+    last = np.maximum.accumulate(np.where(visible, idx, -1), axis=1)
+    nxt = np.minimum.accumulate(np.where(visible, idx, s)[:, ::-1], axis=1)[:, ::-1]
+    return visible | ((last >= 0) & (nxt < s) & (nxt - last - 1 <= steps))
+
+
+def split_runs(visible: np.ndarray, min_steps: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each run of consecutive visible steps of at least ``min_steps`` as a track of its own:
+    ``(source [M], valid [M, S], rank [M])``, rows ordered by source then time, ``rank`` the run's
+    index among its source's kept runs (0: the first)."""
+    n, s = visible.shape
+    if n == 0:
+        return np.zeros(0, dtype=int), np.zeros((0, s), dtype=bool), np.zeros(0, dtype=int)
+    start = visible & ~np.concatenate([np.zeros((n, 1), dtype=bool), visible[:, :-1]], 1)
+    run = np.cumsum(start, 1) * visible                                       # 1-based, 0 where unseen
+    keys = (np.arange(n)[:, None] * (s + 1) + run)[visible]
+    uniq, counts = np.unique(keys, return_counts=True)
+    uniq = uniq[counts >= min_steps]
+    source, k = uniq // (s + 1), uniq % (s + 1)
+    valid = run[source] == k[:, None]
+    rank = np.arange(len(source)) - np.searchsorted(source, source)
+    return source, valid, rank
 
 
 def in_sensor_range(position: np.ndarray, valid: np.ndarray, ego: np.ndarray, sensor_range: float) -> np.ndarray:

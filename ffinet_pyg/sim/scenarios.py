@@ -30,7 +30,8 @@ from typing import Dict, Iterator, List, Optional
 import numpy as np
 
 from .network import RoadMap
-from .recording import RecordingRules, in_sensor_range, occlude, parked_objects, tracker_noise
+from .recording import (RecordingRules, coast, in_sensor_range, line_of_sight, occlude, parked_objects, split_runs,
+                        tracker_noise)
 from .traffic import Tracks
 
 OBSERVED, FUTURE = 50, 60
@@ -43,7 +44,8 @@ WINDOW = OBSERVED + FUTURE
 #: 7: the tracker's start-up transient, ``recording.birth_transient``; 8: junction turns capped at 3 m/s^2 of
 #: mean lateral acceleration, ``generate.GeneratorRules.turn_lateral_accel``; 9: 150 s of warm-up
 #: before the first window of every split, ``generate.GeneratorRules.warmup_s``; 10: a quarter of the
-#: pedestrians stroll at 0.3-0.9 m/s, ``generate.GeneratorRules.stroller_share``)
+#: pedestrians stroll at 0.3-0.9 m/s, ``generate.GeneratorRules.stroller_share``). Options that are off
+#: (``GeneratorRules.runner_share``, ``line_of_sight``) leave the output as it is
 GENERATOR_VERSION = 10
 
 
@@ -133,6 +135,9 @@ def _cut(tracks: Tracks, road: RoadMap, rules: WindowRules, rec: RecordingRules,
     if tracks.incident[agents, w].any():
         stats["dropped_incident"] = stats.get("dropped_incident", 0) + 1
         return None
+    extra = parked_objects(road.kerbs, pos[ego], rng, rec, WINDOW)
+    if rec.line_of_sight:
+        return _cut_in_sight(tracks, road, rules, rec, rng, namespace, start, focal, ego, valid, pos, seen, extra, stats)
     sv = seen[agents]
     cur = OBSERVED - 1
     category = np.where(sv[:, :OBSERVED].all(1), 1, 0)
@@ -145,7 +150,6 @@ def _cut(tracks: Tracks, road: RoadMap, rules: WindowRules, rec: RecordingRules,
     ids = ["AV" if a == ego else tracks.ids[a] for a in agents]
     types = [tracks.object_type[a] for a in agents]
     position, heading, valid_out = pos[agents], tracks.heading[agents, w], sv
-    extra = parked_objects(road.kerbs, pos[ego], rng, rec, WINDOW)
     if extra:
         ids += [f"parked-{k}" for k in range(len(extra))]
         types += [o["type"] for o in extra]
@@ -153,6 +157,53 @@ def _cut(tracks: Tracks, road: RoadMap, rules: WindowRules, rec: RecordingRules,
         position = np.concatenate([position, np.stack([o["position"] for o in extra])])
         heading = np.concatenate([heading, np.stack([o["heading"] for o in extra])])
         valid_out = np.concatenate([valid_out, np.stack([o["valid"] for o in extra])])
+    return _finish(tracks, road, rules, rec, rng, namespace, start, focal, ego, pos, ids, types, category, position,
+                   heading, valid_out, stats)
+
+
+def _cut_in_sight(tracks: Tracks, road: RoadMap, rules: WindowRules, rec: RecordingRules, rng: np.random.Generator,
+                  namespace: str, start: int, focal: int, ego: int, valid: np.ndarray, pos: np.ndarray,
+                  seen: np.ndarray, extra: List[Dict], stats: Dict) -> Optional[Cut]:
+    """The rest of :func:`_cut` with the line of sight (``rec.line_of_sight``): every object within
+    sensor range, the parked ones included, hides and is hidden (``recording.line_of_sight``); a
+    tracker coasts through short gaps and writes each run it keeps apart as a track of its own."""
+    w = slice(start, start + WINDOW)
+    rows = np.flatnonzero(in_sensor_range(pos, valid, pos[ego], rec.sensor_range).any(1))   # the rest hide nothing
+    m = len(rows)
+    types_all = [tracks.object_type[a] for a in rows] + [o["type"] for o in extra]
+    position_all, heading_all = pos[rows], tracks.heading[rows, w]
+    present, seen_all = valid[rows], seen[rows]
+    if extra:
+        position_all = np.concatenate([position_all, np.stack([o["position"] for o in extra])])
+        heading_all = np.concatenate([heading_all, np.stack([o["heading"] for o in extra])])
+        present = np.concatenate([present, np.ones((len(extra), WINDOW), dtype=bool)])
+        seen_all = np.concatenate([seen_all, np.stack([o["valid"] for o in extra])])
+    hidden = line_of_sight(position_all, heading_all, present, types_all, pos[ego])
+    hidden[np.isin(rows, [ego, focal]).nonzero()[0]] = False
+    visible = coast(seen_all & ~hidden, rec.coast_steps) & seen_all
+    source, valid_out, rank = split_runs(visible, rec.min_track_steps)
+    agent = np.where(source < m, rows[np.minimum(source, max(m - 1, 0))], -1)   # the simulated agent, -1: parked
+    base = [("AV" if a == ego else tracks.ids[a]) if a >= 0 else f"parked-{k - m}" for a, k in zip(agent, source)]
+    ids = [b if r == 0 else f"{b}~{r}" for b, r in zip(base, rank)]
+    types = [types_all[k] for k in source]
+    cur = OBSERVED - 1
+    category = np.where(valid_out[:, :OBSERVED].all(1), 1, 0)
+    dist = np.linalg.norm(position_all[source, cur] - pos[focal, cur], axis=1)
+    near = np.flatnonzero(valid_out.all(1) & (dist <= rules.scored_radius) & (agent != focal) & (agent != ego)
+                          & (agent >= 0))
+    near = near[np.argsort(dist[near])][:rules.max_scored]
+    category[near] = 2
+    category[agent == focal] = 3
+    category[agent == ego] = 1
+    return _finish(tracks, road, rules, rec, rng, namespace, start, focal, ego, pos, ids, types, category,
+                   position_all[source], heading_all[source], valid_out, stats)
+
+
+def _finish(tracks: Tracks, road: RoadMap, rules: WindowRules, rec: RecordingRules, rng: np.random.Generator,
+            namespace: str, start: int, focal: int, ego: int, pos: np.ndarray, ids: List[str], types: List[str],
+            category: np.ndarray, position: np.ndarray, heading: np.ndarray, valid_out: np.ndarray,
+            stats: Dict) -> Optional[Cut]:
+    """The recorded tracks with the tracker's noise, the cropped map and the scenario id."""
     exact = np.array([i == "AV" for i in ids])
     position, heading, velocity = tracker_noise(position, heading, valid_out, types, exact, rng, rec)
     path = pos[ego]

@@ -5,6 +5,9 @@ depth: a dataset root, one split, one scenario), read with the package's own rea
 
 * agents per scene, by object type and by av2 track category;
 * track lengths (observed steps) and the share of scenes with the ego vehicle's ``AV`` track;
+* where tracks begin and end: the share beginning after the first step and ending before the last,
+  and of the tracks at the current step those seen for at most 1.5 s and those last seen at most 2 s
+  later (a real tracker loses and restarts tracks all the time);
 * speeds, accelerations and heading rates of moving objects, from the positions at 10 Hz
   (what a tracker's output gives a model, whatever the file's velocity columns say);
 * the jitter of stationary objects (tracks that stay within 1 m of their mean), over their
@@ -128,6 +131,7 @@ def scene_stats(scenario_dir: Path) -> Dict:
     startup = track_startup(pos, valid, scen.object_type, scen.track_id)
     turns = vehicle_turns(pos, valid, scen.object_type)
     peds = pedestrian_speeds(pos, valid, scen.object_type)
+    spans = track_spans(valid)
 
     types = {OBJECT_TYPES[t]: int((scen.object_type == t).sum()) for t in np.unique(scen.object_type)}
     cats = {CATEGORIES[c]: int((scen.category == c).sum()) for c in np.unique(scen.category) if 0 <= c < 4}
@@ -137,7 +141,7 @@ def scene_stats(scenario_dir: Path) -> Dict:
         "lanes": int(lanes.num_lanes), "lane_nodes": int(lanes.num_lanes * (LANE_POINTS - 1)),
         "track_length": n_obs.tolist(), "speed": speed.tolist(), "accel": accel.tolist(),
         "heading_rate": heading_rate.tolist(), "jitter": jitter.tolist(), "jitter_ac1": jitter_ac1.tolist(), "jitter_step": jitter_step.tolist(), "heading_spread": heading_spread.tolist(),
-        **rough, **startup, **turns, **peds,
+        **rough, **startup, **turns, **peds, **spans,
     }
 
 
@@ -238,6 +242,40 @@ def pedestrian_speeds(pos: np.ndarray, valid: np.ndarray, object_type: np.ndarra
     return out
 
 
+#: a track at the current step counts as young when it was first seen at most this many steps before
+#: (1.5 s, as the model's ``young_track_steps``), and as short-lived when its last step is at most this
+#: many steps after it (2 s)
+YOUNG_STEPS, SHORT_FUTURE_STEPS = 15, 20
+
+
+def track_spans(valid: np.ndarray, current: int = 49) -> Dict[str, List[float]]:
+    """Where tracks begin and end: per track, 1.0 / 0.0 whether it begins after the first step
+    (``span_late_start``) and ends before the last (``span_early_end``); per track observed at
+    ``current`` (when the scene has that step), whether it is young (first seen at most
+    :data:`YOUNG_STEPS` before, ``span_young``) and whether its last step is at most
+    :data:`SHORT_FUTURE_STEPS` after (``span_short_future``, only where the scene has futures). Real
+    trackers lose and restart tracks all the time; a young track and a short future are what the
+    model then sees and is scored on."""
+    out: Dict[str, List[float]] = {k: [] for k in ("span_late_start", "span_early_end", "span_young",
+                                                   "span_short_future", "span_at_current")}
+    n, s = valid.shape
+    seen = valid.any(1)
+    if not seen.any():
+        return out
+    v = valid[seen]
+    first = np.argmax(v, 1)
+    last = s - 1 - np.argmax(v[:, ::-1], 1)
+    out["span_late_start"] = (first > 0).astype(float).tolist()
+    out["span_early_end"] = (last < s - 1).astype(float).tolist()
+    if current < s:
+        now = v[:, current]
+        out["span_at_current"] = [float(now.sum())]
+        out["span_young"] = (current - first[now] < YOUNG_STEPS).astype(float).tolist()
+        if s > current + SHORT_FUTURE_STEPS:
+            out["span_short_future"] = (last[now] - current <= SHORT_FUTURE_STEPS).astype(float).tolist()
+    return out
+
+
 def _bands(values: Sequence[float]) -> Optional[List[float]]:
     """The share of ``values`` in each :data:`PED_BANDS` band (None for none)."""
     v = np.asarray(values, dtype=float)
@@ -303,6 +341,9 @@ def dataset_stats(root: Path, max_scenes: Optional[int] = None, progress: bool =
         "turn_lateral_accel": _dist(cat("turn_lateral_accel")), "turn_speed": _dist(cat("turn_speed")),
         "pedestrian_speed_bands": _bands(cat("ped_speed")), "pedestrian_track_speed_bands": _bands(cat("ped_track_speed")),
         "pedestrian_tracks": len(cat("ped_track_speed")),
+        **{k: (float(np.mean(cat(f"span_{k}"))) if cat(f"span_{k}") else None)
+           for k in ("late_start", "early_end", "young", "short_future")},
+        "at_current_per_scene": float(np.mean(cat("span_at_current"))) if cat("span_at_current") else None,
         **{f"jump_share_{t}_{m}": _share(cat(f"jump_{t}_{m}"), JUMP_CHANGE) for t in ROUGH_TYPES for m in ("moving", "standing")},
         "lanes_per_scene": _dist([s["lanes"] for s in scenes]),
         "lane_nodes_per_scene": _dist([s["lane_nodes"] for s in scenes]),
@@ -360,6 +401,13 @@ def format_stats(results: List[Dict]) -> str:
     for key, label in (("pedestrian_speed_bands", "time"), ("pedestrian_track_speed_bands", "tracks by median")):
         rows.append([f"pedestrians, {label} at {bands} m/s (%)"] + [
             "-" if r.get(key) is None else "/".join(f"{100 * x:.0f}" for x in r[key]) for r in results])
+    pct = lambda x: "-" if x is None else f"{100 * x:.0f}"  # noqa: E731
+    rows.append(["tracks beginning after the first step / ending before the last (%)"] + [
+        f"{pct(r.get('late_start'))} / {pct(r.get('early_end'))}" for r in results])
+    rows.append(["tracks at the current step / scene"] + [
+        "-" if r.get("at_current_per_scene") is None else f"{r['at_current_per_scene']:.1f}" for r in results])
+    rows.append([f"  of which seen <= {YOUNG_STEPS / 10:.1f} s / last seen <= {SHORT_FUTURE_STEPS / 10:.0f} s later (%)"] + [
+        f"{pct(r.get('young'))} / {pct(r.get('short_future'))}" for r in results])
     rows.append(["scenes with an AV track"] + [f"{100 * r['av_share']:.0f} %" for r in results])
     rows.append(["stationary objects / scene"] + [f"{r['stationary_per_scene']:.1f}" for r in results])
     for c in CATEGORIES:
