@@ -62,6 +62,8 @@ from typing import Dict, List, Sequence, Tuple
 
 import numpy as np
 
+from ..data.decompose import wrap_angle
+
 #: object types whose heading a tracker estimates (pedestrians and static objects keep theirs)
 HEADED = ("vehicle", "bus", "motorcyclist", "cyclist")
 
@@ -231,10 +233,6 @@ def occlude(seen: np.ndarray, keep: np.ndarray, rng: np.random.Generator, rules:
     return np.where(hit[:, None], seen & stretch, seen)
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2 * np.pi) - np.pi
-
-
 def line_of_sight(position: np.ndarray, heading: np.ndarray, present: np.ndarray, object_type: Sequence[str],
                   ego: np.ndarray) -> np.ndarray:
     r"""``[N, S]``: True where object i is hidden from the AV at ``ego [S, 2]``.
@@ -261,11 +259,11 @@ def line_of_sight(position: np.ndarray, heading: np.ndarray, present: np.ndarray
     c, sn = np.cos(heading[occ])[..., None], np.sin(heading[occ])[..., None]                # [M, S, 1]
     cx = position[occ][..., 0:1] + c * lx[:, None] - sn * ly[:, None]                      # [M, S, 4]
     cy = position[occ][..., 1:2] + sn * lx[:, None] + c * ly[:, None]
-    off = _wrap(np.arctan2(cy - ego[None, :, None, 1], cx - ego[None, :, None, 0]) - bearing[occ][..., None])
+    off = wrap_angle(np.arctan2(cy - ego[None, :, None, 1], cx - ego[None, :, None, 0]) - bearing[occ][..., None])
     lo, hi = off.min(-1), off.max(-1)                                        # [M, S]
     usable = present[occ] & (dist[occ] > np.linalg.norm(half, axis=1)[:, None])
     w = np.arctan2(dims[:, 1:2] / 2, np.maximum(dist, 1e-6))                # [N, S]
-    rel_b = _wrap(bearing[None] - bearing[occ][:, None])                     # [M, N, S]
+    rel_b = wrap_angle(bearing[None] - bearing[occ][:, None])                     # [M, N, S]
     inside = (rel_b - w[None] >= lo[:, None]) & (rel_b + w[None] <= hi[:, None])
     behind = dist[None] > dist[occ][:, None]
     tall = (dims[occ, 2][:, None] + 0.2 >= dims[:, 2][None])[..., None]      # [M, N, 1]

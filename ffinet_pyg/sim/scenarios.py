@@ -140,13 +140,7 @@ def _cut(tracks: Tracks, road: RoadMap, rules: WindowRules, rec: RecordingRules,
         return _cut_in_sight(tracks, road, rules, rec, rng, namespace, start, focal, ego, valid, pos, seen, extra, stats)
     sv = seen[agents]
     cur = OBSERVED - 1
-    category = np.where(sv[:, :OBSERVED].all(1), 1, 0)
-    dist = np.linalg.norm(pos[agents, cur] - pos[focal, cur], axis=1)
-    near = np.flatnonzero(sv.all(1) & (dist <= rules.scored_radius) & (agents != focal) & (agents != ego))
-    near = near[np.argsort(dist[near])][:rules.max_scored]
-    category[near] = 2
-    category[agents == focal] = 3
-    category[agents == ego] = 1
+    category = _categories(sv, np.linalg.norm(pos[agents, cur] - pos[focal, cur], axis=1), agents, focal, ego, rules)
     ids = ["AV" if a == ego else tracks.ids[a] for a in agents]
     types = [tracks.object_type[a] for a in agents]
     position, heading, valid_out = pos[agents], tracks.heading[agents, w], sv
@@ -159,6 +153,20 @@ def _cut(tracks: Tracks, road: RoadMap, rules: WindowRules, rec: RecordingRules,
         valid_out = np.concatenate([valid_out, np.stack([o["valid"] for o in extra])])
     return _finish(tracks, road, rules, rec, rng, namespace, start, focal, ego, pos, ids, types, category, position,
                    heading, valid_out, stats)
+
+
+def _categories(valid: np.ndarray, dist: np.ndarray, agent: np.ndarray, focal: int, ego: int,
+                rules: WindowRules) -> np.ndarray:
+    """av2's track categories of the recorded rows (module docstring): ``valid [R, 110]``, ``dist``
+    from the focal agent at the current step (inf: never scored), ``agent`` the simulated agent of each
+    row (the focal one and the AV get their own categories)."""
+    category = np.where(valid[:, :OBSERVED].all(1), 1, 0)
+    near = np.flatnonzero(valid.all(1) & (dist <= rules.scored_radius) & (agent != focal) & (agent != ego))
+    near = near[np.argsort(dist[near])][:rules.max_scored]
+    category[near] = 2
+    category[agent == focal] = 3
+    category[agent == ego] = 1
+    return category
 
 
 def _cut_in_sight(tracks: Tracks, road: RoadMap, rules: WindowRules, rec: RecordingRules, rng: np.random.Generator,
@@ -182,19 +190,15 @@ def _cut_in_sight(tracks: Tracks, road: RoadMap, rules: WindowRules, rec: Record
     hidden[np.isin(rows, [ego, focal]).nonzero()[0]] = False
     visible = coast(seen_all & ~hidden, rec.coast_steps) & seen_all
     source, valid_out, rank = split_runs(visible, rec.min_track_steps)
-    agent = np.where(source < m, rows[np.minimum(source, max(m - 1, 0))], -1)   # the simulated agent, -1: parked
+    agent = np.full(len(source), -1)                                 # the simulated agent of each row, -1: parked
+    simulated = source < m
+    agent[simulated] = rows[source[simulated]]
     base = [("AV" if a == ego else tracks.ids[a]) if a >= 0 else f"parked-{k - m}" for a, k in zip(agent, source)]
     ids = [b if r == 0 else f"{b}~{r}" for b, r in zip(base, rank)]
     types = [types_all[k] for k in source]
     cur = OBSERVED - 1
-    category = np.where(valid_out[:, :OBSERVED].all(1), 1, 0)
     dist = np.linalg.norm(position_all[source, cur] - pos[focal, cur], axis=1)
-    near = np.flatnonzero(valid_out.all(1) & (dist <= rules.scored_radius) & (agent != focal) & (agent != ego)
-                          & (agent >= 0))
-    near = near[np.argsort(dist[near])][:rules.max_scored]
-    category[near] = 2
-    category[agent == focal] = 3
-    category[agent == ego] = 1
+    category = _categories(valid_out, np.where(simulated, dist, np.inf), agent, focal, ego, rules)
     return _finish(tracks, road, rules, rec, rng, namespace, start, focal, ego, pos, ids, types, category,
                    position_all[source], heading_all[source], valid_out, stats)
 
