@@ -43,7 +43,7 @@ $(STAMP): pyproject.toml Makefile
 ALSO_EVAL ?= $(wildcard ../shared/data/av2 ../shared/data/av2-more)
 
 run: $(STAMP)
-	$(PY) -m ffinet_pyg.main $(if $(strip $(ALSO_EVAL)),--also-eval $(ALSO_EVAL))
+	$(PY) -m ffinet_pyg.main $(if $(strip $(ALSO_EVAL)),--also-eval $(ALSO_EVAL) --also-eval-windows $(ALSO_EVAL))
 
 test: $(STAMP)
 	$(PY) -m pytest -q

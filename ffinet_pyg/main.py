@@ -7,7 +7,9 @@ CPU-sized config for a bounded time (``--minutes``, default 14), keeps the check
 validation brier-minFDE(6), and reports it on the **holdout** split, which nothing was selected or
 tuned on, beside every non-learned baseline (constant velocity, lane following, six lane paths;
 ``ffinet_pyg.baselines``), with the per-group breakdown. ``--also-eval ROOT [ROOT ...]`` adds a table
-per extra root (real Argoverse 2 scenes, say). Everything goes into ``--out`` (default
+per extra root (real Argoverse 2 scenes, say); ``--also-eval-windows ROOT [ROOT ...]`` one more, over those
+real scenes re-cut at the current steps 19, 29, 39 and 49 (``ffinet_pyg.recut``: four windows a scene, in a
+temporary folder). Everything goes into ``--out`` (default
 ``runs/main``): checkpoints, ``metrics.json`` (``split``: reported, ``selection_split``: selected on),
 ``metrics.txt`` (the tables), ``also_eval/*.json``, ``summary.json`` and figures under ``figures/``.
 Every config field is a flag over the preset (``--trajectory-points 0``, ``--current-fusion none``,
@@ -32,6 +34,9 @@ from pathlib import Path
 from typing import List, Optional
 
 from .cli import nonnegative_int, positive_float, positive_int
+from .data.errors import SceneError
+from .data.recut import DEFAULT_CURRENT_STEPS, recut_scenario
+from .runtime import UserError
 from .sim.scenarios import GENERATOR_VERSION
 
 #: CPU-sized model for the bounded main job: the paper's architecture, narrower (hidden 32, and
@@ -110,6 +115,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument("--also-eval", nargs="+", default=[], metavar="ROOT",
                         help="also evaluate the trained model and every baseline on these roots (a folder of "
                              "scenario folders, or a dataset root with a val split), one table each")
+    parser.add_argument("--also-eval-windows", nargs="+", default=[], metavar="ROOT",
+                        help="also evaluate on these real scenes re-cut at earlier current steps "
+                             "(ffinet_pyg.recut; written to a temporary folder), one table for all of them")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1)
     parser.add_argument("--figures", type=nonnegative_int, default=4)
@@ -127,7 +135,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     from .config import FFINetConfig
     from .files import atomic_write_text
 
-    from .runtime import UserError, check_output_dir
+    from .runtime import check_output_dir
 
     start = time.perf_counter()
     try:
@@ -135,10 +143,11 @@ def main(argv: Optional[List[str]] = None) -> int:
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    for extra in args.also_eval:
-        if not Path(extra).is_dir():
-            print(f"error: --also-eval {extra}: folder not found", file=sys.stderr)
-            return 2
+    for flag, extras in (("--also-eval", args.also_eval), ("--also-eval-windows", args.also_eval_windows)):
+        for extra in extras:
+            if not Path(extra).is_dir():
+                print(f"error: {flag} {extra}: folder not found", file=sys.stderr)
+                return 2
     root = Path(args.root) if args.root else DEFAULT_DATA
     if args.root is None:
         try:
@@ -209,24 +218,37 @@ def main(argv: Optional[List[str]] = None) -> int:
     if "breakdown" in metrics:
         tables += "\n\n" + format_breakdown(metrics["breakdown"])
     also = {}
-    for i, extra in enumerate(args.also_eval):
-        name = f"{i:02d}-{Path(extra).resolve().name}"
-        extra_file = out / "also_eval" / f"{name}.json"
-        print(f"\nalso evaluating on {extra}")
-        code = evaluate.main(["--data-root", str(extra), "--checkpoint", str(run / "best.pt"),
-                              "--out", str(extra_file), "--breakdown"])
-        if code != 0:
-            return code
-        m = json.loads(extra_file.read_text())
-        also[str(extra)] = {"file": str(extra_file), "FFINet": {k: v for k, v in m.items() if not isinstance(v, dict)},
-                            "baselines": m["baselines"]}
-        extra_rows = {"FFINet": m, **{BASELINE_TITLES[n]: b for n, b in m["baselines"].items()}}
-        tables += f"\n\n{extra} ({m['scenes']} scenes)\n\n" + format_tables(extra_rows)
-        if "breakdown" in m:
-            tables += "\n\n" + format_breakdown(m["breakdown"])
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="ffinet-windows-") as tmp:
+        extras = [(f"{i:02d}-{Path(e).resolve().name}", str(e), str(e)) for i, e in enumerate(args.also_eval)]
+        if args.also_eval_windows:
+            folder = Path(tmp) / "windows"
+            try:
+                write_real_windows(args.also_eval_windows, folder)
+            except (SceneError, UserError, OSError) as exc:
+                print(f"error: --also-eval-windows: {exc}", file=sys.stderr)
+                return 2
+            extras.append(("windows", str(folder), "real windows: " + ", ".join(args.also_eval_windows)
+                           + f" re-cut at the current steps {', '.join(map(str, DEFAULT_CURRENT_STEPS))}"))
+        for name, extra, title in extras:
+            extra_file = out / "also_eval" / f"{name}.json"
+            print(f"\nalso evaluating on {title}")
+            code = evaluate.main(["--data-root", extra, "--checkpoint", str(run / "best.pt"),
+                                  "--out", str(extra_file), "--breakdown"])
+            if code != 0:
+                return code
+            m = json.loads(extra_file.read_text())
+            also[title] = {"file": str(extra_file), "FFINet": {k: v for k, v in m.items() if not isinstance(v, dict)},
+                           "baselines": m["baselines"]}
+            extra_rows = {"FFINet": m, **{BASELINE_TITLES[n]: b for n, b in m["baselines"].items()}}
+            tables += f"\n\n{title} ({m['scenes']} scenes)\n\n" + format_tables(extra_rows)
+            if "breakdown" in m:
+                tables += "\n\n" + format_breakdown(m["breakdown"])
     atomic_write_text(tables + "\n", out / "metrics.txt")
-    visualize.main(["--data-root", str(root), "--split", report_split, "--checkpoint", str(run / "best.pt"),
-                    "--out", str(out / "figures"), "--num", str(args.figures)])
+    if args.figures:                              # --figures 0: none drawn
+        visualize.main(["--data-root", str(root), "--split", report_split, "--checkpoint", str(run / "best.pt"),
+                        "--out", str(out / "figures"), "--num", str(args.figures)])
     cv = metrics["baselines"]["constant-velocity"]
     ratio = metrics["minFDE_k6"] / cv["minFDE_k6"]
     summary = {"data_root": str(root), "split": report_split, "selection_split": SELECTION_SPLIT,
@@ -243,6 +265,15 @@ def main(argv: Optional[List[str]] = None) -> int:
     print(f"results in {out}/: metrics.txt (tables), metrics.json, summary.json, figures/, run/ (checkpoints, "
           f"logs) — {summary['minutes_total']:.1f} min in all")
     return 0
+
+
+def write_real_windows(roots, folder: Path) -> int:
+    """Every real scenario under ``roots`` re-cut at :data:`~ffinet_pyg.data.recut.DEFAULT_CURRENT_STEPS`
+    into ``folder`` (:func:`~ffinet_pyg.data.recut.recut_scenario`); returns the windows written."""
+    from .recut import scenario_folders
+
+    return sum(len(recut_scenario(scene, folder, DEFAULT_CURRENT_STEPS))
+               for root in roots for scene in scenario_folders(Path(root)))
 
 
 if __name__ == "__main__":

@@ -244,7 +244,8 @@ def test_main_job_end_to_end(tmp_path, monkeypatch):
     for i in range(2):
         write_synthetic_scenario(extra, f"x-{i}", seed=i, num_agents=8, num_roads=2, segments_per_lane=4)
     code = main_job.main(["--train", "8", "--val", "4", "--holdout", "4", "--minutes", "0.1", "--figures", "1",
-                          "--workers", "1", "--also-eval", str(extra), "--trajectory-points", "6"])
+                          "--workers", "1", "--also-eval", str(extra), "--also-eval-windows", str(extra),
+                          "--trajectory-points", "6"])
     assert code == 0
     out = tmp_path / "runs" / "main"
     summary = json.loads((out / "summary.json").read_text())
@@ -257,7 +258,10 @@ def test_main_job_end_to_end(tmp_path, monkeypatch):
     text = (out / "metrics.txt").read_text()
     assert "constant velocity" in text and "lane paths (K=6)" in text and "strongest baseline" in text
     assert str(extra) in text and str(extra) in summary["also_eval"]
-    assert json.loads(next((out / "also_eval").glob("*.json")).read_text())["num_scenarios"] == 2
+    assert json.loads((out / "also_eval" / f"00-{extra.name}.json").read_text())["num_scenarios"] == 2
+    # the same scenes re-cut at four current steps: one table over their 8 windows
+    assert json.loads((out / "also_eval" / "windows.json").read_text())["num_scenarios"] == 8
+    assert "re-cut at the current steps 19, 29, 39, 49 (8 scenes)" in text
     assert len(list((out / "figures").glob("*.png"))) == 1
     from ffinet_pyg.sim.scenarios import GENERATOR_VERSION
 
