@@ -154,6 +154,11 @@ class FFINetConfig:
     #: (mode 1 the lane-following path, the rest other routes, then speed variants), and m_k
     #: lets the scores learn how often each role is taken.
     score_mode_embedding: bool = False
+    #: future steps (1-based, before the last) whose positions join each mode's endpoint at the
+    #: score head's input, MLP^4([p^{k,T_p}, p^{k,s_1}, ...] / endpoint_scale) (paper: (), the
+    #: endpoint only). The endpoint alone does not tell a mode that brakes now from one that
+    #: brakes late, nor a turn from a lane change that ends at the same point.
+    score_steps: Tuple[int, ...] = ()
     #: L2L (and the lane encoder's LaneGCN) get the relative terms (Delta p, Delta theta)
     #: of every lane edge, as Eq. 10 writes phi(o_xi, o_zeta, Delta p, theta) (paper's
     #: reference LaneGCN: False).
@@ -335,6 +340,10 @@ class FFINetConfig:
         need(self.norm in ("layer", "group", "batch"), f"norm must be layer, group or batch, got {self.norm!r}")
         need(self.mode_ranking in MODE_RANKINGS,
              f"mode_ranking must be one of {MODE_RANKINGS}, got {self.mode_ranking!r}")
+        need(all(1 <= k < self.num_future_steps for k in self.score_steps)
+             and len(set(self.score_steps)) == len(self.score_steps),
+             f"score_steps must be distinct future steps in 1..{self.num_future_steps - 1}, got "
+             f"{list(self.score_steps)}")
         need(self.cls_loss in CLS_LOSSES, f"cls_loss must be one of {CLS_LOSSES}, got {self.cls_loss!r}")
         for name in ("position_scale", "rel_pos_scale", "endpoint_scale", "lane_neighbor_max_dist",
                      "cls_temperature", "reg_beta", "radius_a2l", "radius_l2a", "radius_a2a", "lr"):

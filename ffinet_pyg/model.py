@@ -109,7 +109,8 @@ class FFINet(nn.Module):
                                               lane_edge_dim=lane_edge_dim, **block)
         self.predictor = MultiModalPredictor(h, cfg.num_modes, cfg.num_future_steps, norm, cfg.endpoint_scale,
                                              cfg.predictor_input_norm, cfg.control_points,
-                                             cfg.score_mode_embedding, rest_start=cfg.kinematic_steps > 0)
+                                             cfg.score_mode_embedding, rest_start=cfg.kinematic_steps > 0,
+                                             score_steps=cfg.score_steps)
 
     def forward(self, data) -> FFINetOutput:
         cfg = self.config

@@ -481,3 +481,32 @@ def test_score_mode_embedding_starts_as_the_shared_head_and_tells_modes_apart():
     names = {n for n, _ in FFINet(FFINetConfig(hidden=16, score_mode_embedding=True)).named_parameters()}
     assert "predictor.mode_embedding" in names
     assert not any("mode_embedding" in n for n, _ in FFINet(FFINetConfig(hidden=16)).named_parameters())
+
+
+def test_score_steps_let_the_score_head_read_a_mode_before_its_end():
+    """With score_steps the score is the MLPs of [p^T, p^s1, ...] / scale and g (by hand), so two modes
+    that end at one point but differ at step s1 score apart; without, only the endpoint counts."""
+    from ffinet_pyg.modules.predictor import MultiModalPredictor
+
+    torch.manual_seed(0)
+    plain = MultiModalPredictor(16, 4, 30, trajectory_points=6)
+    shaped = MultiModalPredictor(16, 4, 30, trajectory_points=6, score_steps=(10, 20))
+    assert shaped.endpoint[0].in_features == 6 and plain.endpoint[0].in_features == 2
+    g = torch.randn(5, 16)
+    anchor = torch.randn(5, 4, 30, 2).cumsum(2)
+    bent = anchor.clone()
+    bent[:, :, 9] += 3.0                                   # step 10 only: same endpoints
+    for head, moves in ((plain, False), (shaped, True)):
+        t0, s0 = head(g, anchor)
+        t1, s1 = head(g, bent)
+        assert torch.equal(t0[:, :, -1], t1[:, :, -1])
+        assert torch.allclose(s0, s1) != moves
+    traj, score = shaped(g, anchor)
+    points = torch.cat([traj[:, :, 29], traj[:, :, 9], traj[:, :, 19]], -1) / shaped.endpoint_scale
+    ref = shaped.score(torch.cat([shaped.endpoint(points), g[:, None].expand(-1, 4, -1)], -1)).squeeze(-1)
+    assert torch.allclose(score, ref, atol=1e-6)
+    # from the config; the default (the paper's endpoint-only head) is unchanged
+    assert FFINet(FFINetConfig(hidden=16, score_steps=(10, 30))).predictor.endpoint[0].in_features == 6
+    assert FFINetConfig().score_steps == ()
+    with pytest.raises(ValueError, match="score_steps"):
+        FFINetConfig(score_steps=(60,))

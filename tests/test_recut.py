@@ -141,3 +141,20 @@ def test_recut_command(real_roots, tmp_path, capsys):
     assert "folder not found" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         recut_main([str(real_roots[0]), "--out", str(out), "--current-steps", "55"])
+
+
+def test_recut_names_a_broken_source(sample_dir, tmp_path):
+    """A scenario the reader refuses is refused with the reader's message, and nothing is written."""
+    src = tmp_path / "src" / sample_dir.name
+    src.mkdir(parents=True)
+    parquet, map_json = find_scenario_files(sample_dir)
+    table = pq.read_table(parquet)
+    x = table.column("position_x").to_numpy().copy()
+    x[5] = np.nan
+    pq.write_table(table.set_column(table.column_names.index("position_x"), "position_x", pa.array(x)),
+                   src / parquet.name)
+    (src / map_json.name).write_bytes(map_json.read_bytes())
+    with pytest.raises(SceneError, match="non-finite positions") as err:
+        recut_scenario(src, tmp_path / "out", [29])
+    assert parquet.name in str(err.value)
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())

@@ -35,7 +35,7 @@ from typing import List, Union
 
 import numpy as np
 
-from .av2_reader import FOCAL_TRACK, SCORED_TRACK, UNSCORED_TRACK, find_scenario_files
+from .av2_reader import FOCAL_TRACK, SCORED_TRACK, UNSCORED_TRACK, find_scenario_files, read_scenario
 from .errors import SceneError
 
 PathLike = Union[str, Path]
@@ -121,6 +121,7 @@ def recut_scenario(scenario_dir: PathLike, out_root: PathLike, current_steps=DEF
     import pyarrow.parquet as pq
 
     parquet, map_json = find_scenario_files(scenario_dir)
+    read_scenario(parquet)              # every check the reader makes (nulls, steps, duplicates, NaN), named
     try:
         table = pq.read_table(parquet)
     except (pa.ArrowException, OSError) as exc:

@@ -81,6 +81,15 @@ a learned :math:`\mathbf{m}_k` per mode (zero at the start). The shared score he
 only a mode's endpoint; with the lane-path anchor each mode has a role (the first the lane-following
 path), and :math:`\mathbf{m}_k` lets the scores learn how often each role is the one taken.
 
+With ``score_steps`` :math:`(s_1, \dots)` the score head reads each mode's positions at those steps
+beside its endpoint,
+
+.. math::
+    s^k_i = \operatorname{MLP}^3([\operatorname{MLP}^4([\hat{\mathbf{p}}^{k,T_p}_i, \hat{\mathbf{p}}^{k,s_1}_i, \dots]), \mathbf{g}_i]),
+
+so that two modes that end alike but get there differently (one braking now, one late; a turn and a
+lane change) score apart. They are detached as the endpoint is.
+
 Which mode ranks first is a decoding choice the paper leaves to the argmax of the scores.
 :func:`rank_min_risk` instead gives the top score to the mode of least expected endpoint
 error under the predicted mixture (a minimum-Bayes-risk choice):
@@ -211,7 +220,7 @@ class MultiModalPredictor(nn.Module):
 
     def __init__(self, hidden: int, num_modes: int, num_future_steps: int, norm: str = "layer",
                  endpoint_scale: float = 1.0, input_norm: bool = False, trajectory_points: int = 0,
-                 mode_embedding: bool = False, rest_start: bool = False) -> None:
+                 mode_embedding: bool = False, rest_start: bool = False, score_steps=()) -> None:
         super().__init__()
         self.input_norm = make_norm(norm, hidden) if input_norm else None
         self.num_modes = num_modes
@@ -222,7 +231,9 @@ class MultiModalPredictor(nn.Module):
                       if trajectory_points else None)
         outputs = self.basis.num_free if trajectory_points else num_future_steps
         self.branches = nn.ModuleList([MLP3(hidden, hidden, 2 * outputs, norm) for _ in range(num_modes)])
-        self.endpoint = MLP2(2, hidden)                      # MLP^4
+        # the future steps read by the score head: the endpoint first, then ``score_steps`` (1-based)
+        self.score_index = [num_future_steps - 1] + [int(k) - 1 for k in score_steps]
+        self.endpoint = MLP2(2 * len(self.score_index), hidden)          # MLP^4
         self.score = MLP3(2 * hidden, hidden, 1, norm)
         # m_k: zero at the start, so an untrained head scores as the paper's does
         self.mode_embedding = nn.Parameter(torch.zeros(num_modes, hidden)) if mode_embedding else None
@@ -239,7 +250,8 @@ class MultiModalPredictor(nn.Module):
             traj = raw.view(g.size(0), self.num_modes, self.num_future_steps, 2).float().cumsum(2)
         if anchor is not None:
             traj = traj + (anchor.unsqueeze(1) if anchor.dim() == 3 else anchor)
-        end = self.endpoint((traj[:, :, -1].detach() / self.endpoint_scale).to(g.dtype))   # [N, K, H]
+        points = traj[:, :, self.score_index].detach().flatten(2)                         # [N, K, 2P]
+        end = self.endpoint((points / self.endpoint_scale).to(g.dtype))                   # [N, K, H]
         if self.mode_embedding is not None:
             end = end + self.mode_embedding.to(end.dtype)                                  # + m_k
         score = self.score(torch.cat([end, g.unsqueeze(1).expand(-1, self.num_modes, -1)], -1)).squeeze(-1)
