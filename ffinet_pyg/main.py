@@ -148,6 +148,14 @@ def main(argv: Optional[List[str]] = None) -> int:
             if not Path(extra).is_dir():
                 print(f"error: {flag} {extra}: folder not found", file=sys.stderr)
                 return 2
+    from .recut import scenario_folders
+
+    try:                                          # before training, so that a bad root costs nothing
+        for extra in args.also_eval_windows:
+            scenario_folders(Path(extra))
+    except UserError as exc:
+        print(f"error: --also-eval-windows {exc}", file=sys.stderr)
+        return 2
     root = Path(args.root) if args.root else DEFAULT_DATA
     if args.root is None:
         try:

@@ -158,3 +158,14 @@ def test_recut_names_a_broken_source(sample_dir, tmp_path):
         recut_scenario(src, tmp_path / "out", [29])
     assert parquet.name in str(err.value)
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+def test_main_job_refuses_a_windows_root_without_scenes_before_training(tmp_path, capsys, monkeypatch):
+    from ffinet_pyg import main as main_job
+
+    monkeypatch.chdir(tmp_path)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main_job.main(["--out", str(tmp_path / "out"), "--also-eval-windows", str(empty)]) == 2
+    assert "neither a scenario folder" in capsys.readouterr().err
+    assert not (tmp_path / "data").exists()                  # nothing generated, nothing trained
