@@ -38,15 +38,11 @@ COLUMNS = (("focal K1", "focal", "minFDE_k1"), ("focal K6", "focal", "minFDE_k6"
 
 def write_windows(roots: List[str], out: Path, steps: List[int]) -> Dict[int, Path]:
     """``{current step: folder of its re-cut windows}`` under ``out``."""
-    from ffinet_pyg.data.recut import recut_scenario
-    from ffinet_pyg.recut import scenario_folders
+    from ffinet_pyg.main import write_real_windows
 
-    folders = {}
-    for c in steps:
-        folders[c] = out / f"c{c:02d}"
-        for root in roots:
-            for scene in scenario_folders(Path(root)):
-                recut_scenario(scene, folders[c], [c], overwrite=True)
+    folders = {c: out / f"c{c:02d}" for c in steps}
+    for c, folder in folders.items():
+        write_real_windows(roots, folder, [c], overwrite=True)
     return folders
 
 

@@ -275,12 +275,12 @@ def main(argv: Optional[List[str]] = None) -> int:
     return 0
 
 
-def write_real_windows(roots, folder: Path) -> int:
-    """Every real scenario under ``roots`` re-cut at :data:`~ffinet_pyg.data.recut.DEFAULT_CURRENT_STEPS`
-    into ``folder`` (:func:`~ffinet_pyg.data.recut.recut_scenario`); returns the windows written."""
+def write_real_windows(roots, folder: Path, steps=DEFAULT_CURRENT_STEPS, overwrite: bool = False) -> int:
+    """Every real scenario under ``roots`` re-cut at ``steps`` into ``folder``
+    (:func:`~ffinet_pyg.data.recut.recut_scenario`); returns the windows written."""
     from .recut import scenario_folders
 
-    return sum(len(recut_scenario(scene, folder, DEFAULT_CURRENT_STEPS))
+    return sum(len(recut_scenario(scene, folder, steps, overwrite=overwrite))
                for root in roots for scene in scenario_folders(Path(root)))
 
 
