@@ -289,6 +289,18 @@ class FFINetConfig:
     #: remade). 0: off (paper: no augmentation).
     young_track_rate: float = 0.2
     young_track_steps: int = 15
+    #: a tracker's error added to training histories (training only, ``ffinet_pyg/augment.py``,
+    #: :func:`~ffinet_pyg.augment.jitter_histories`): each training agent, with probability
+    #: ``history_noise_rate``, gets positions off by the simulator's kind of tracker error (AR(1) of
+    #: step correlation ``history_noise_correlation`` averaged over ``history_noise_smoothing`` steps)
+    #: of marginal standard deviation u * ``history_noise`` metres, u uniform in [0, 1], times
+    #: ``history_noise_pedestrian`` for pedestrians; its current position and future stay.
+    #: 0: off (paper: no augmentation; 0.3 was measured and not kept: docs/measurements.md).
+    history_noise: float = 0.0
+    history_noise_rate: float = 0.5
+    history_noise_pedestrian: float = 0.3
+    history_noise_correlation: float = 0.87
+    history_noise_smoothing: int = 9
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -309,6 +321,15 @@ class FFINetConfig:
         need(1 <= self.young_track_steps < self.num_hist_steps,
              f"young_track_steps must be in 1 .. {self.num_hist_steps - 1} (history step vectors kept), "
              f"got {self.young_track_steps}")
+        need(self.history_noise >= 0.0, f"history_noise must be >= 0 (metres; 0: off), got {self.history_noise}")
+        need(0.0 <= self.history_noise_rate <= 1.0,
+             f"history_noise_rate must be in [0, 1], got {self.history_noise_rate}")
+        need(self.history_noise_pedestrian >= 0.0,
+             f"history_noise_pedestrian must be >= 0 (a factor on history_noise), got {self.history_noise_pedestrian}")
+        need(0.0 <= self.history_noise_correlation < 1.0,
+             f"history_noise_correlation must be in [0, 1) (AR(1) coefficient a step), got {self.history_noise_correlation}")
+        need(self.history_noise_smoothing >= 1,
+             f"history_noise_smoothing must be >= 1 (steps averaged), got {self.history_noise_smoothing}")
         need(self.trajectory_points == 0 or self.trajectory_points >= 3,
              f"trajectory_points must be 0 (step vectors) or at least 3, got {self.trajectory_points}")
         need(self.anchor_speed_profile in SPEED_PROFILES,

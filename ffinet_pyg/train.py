@@ -34,7 +34,7 @@ import torch
 from torch.nn.parallel import DistributedDataParallel
 
 from .averaging import WeightAverage
-from .augment import cut_histories
+from .augment import cut_histories, jitter_histories
 from .checkpoint import (CheckpointError, config_differences, load_checkpoint, load_model_state, save_checkpoint,
                          set_rng_state)
 from .cli import (add_config_args, add_speed_args, add_threads_arg, add_workers_arg, config_from_args,
@@ -416,6 +416,7 @@ class Trainer:
         """One optimiser step on ``batch`` (already on the device): the loss terms summed over every
         process, and the scenes the step saw over every process."""
         cut_histories(batch, self.cfg)                       # young_track_rate: 0 does nothing
+        jitter_histories(batch, self.cfg)                    # history_noise: 0 does nothing
         with self.precision.autocast():
             out = self.net(batch)
         part = self.loss_fn.partial(out.float(), batch)      # losses in float32 whatever --amp

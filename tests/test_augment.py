@@ -7,7 +7,8 @@ import dataclasses
 import pytest
 import torch
 
-from ffinet_pyg.augment import FOCAL_CATEGORY, cut_histories, young_track_lengths
+from ffinet_pyg.augment import (FOCAL_CATEGORY, cut_histories, history_noise_scales, jitter_histories,
+                               tracker_error_matrix, young_track_lengths)
 from ffinet_pyg.baselines import LanePaths, constant_velocity_modes
 from ffinet_pyg.config import ConfigError, FFINetConfig
 from ffinet_pyg.data.av2_reader import OBJECT_TYPES
@@ -166,3 +167,82 @@ def test_anchor_window_leaves_out_the_start_up_steps():
     assert got == want
     off = anchor_windows(Store(store), dataclasses.replace(cfg, anchor_startup_steps=0)).tolist()
     assert off == [10] * len(ages) + [1] * len(ages)
+
+
+# ------------------------------------------------------------------ a tracker's error (history_noise)
+def _moving_average_ar1_covariance(steps: int, rho: float, w: int) -> torch.Tensor:
+    """The exact covariance of unit stationary AR(1) noise averaged over w steps, scaled to unit
+    variance: cov(k) = sum_ij rho^|k + i - j| / w^2, over the variance cov(0)."""
+    i = torch.arange(w, dtype=torch.float64)
+    k = torch.arange(steps, dtype=torch.float64)
+    lag = (k[:, None, None] + i[None, :, None] - i[None, None, :]).abs()
+    cov = (rho ** lag).sum((1, 2)) / w ** 2
+    cov = cov / cov[0]
+    idx = (torch.arange(steps)[:, None] - torch.arange(steps)[None, :]).abs()
+    return cov[idx]
+
+
+@pytest.mark.parametrize("rho, w", [(0.87, 9), (0.5, 1), (0.0, 4)])
+def test_tracker_error_matrix_has_the_simulators_covariance(rho, w):
+    m = tracker_error_matrix(50, rho, w)
+    assert torch.allclose(m @ m.T, _moving_average_ar1_covariance(50, rho, w), atol=1e-9)
+    # and the simulator's own draws agree with it
+    import numpy as np
+
+    from ffinet_pyg.sim.recording import tracker_error
+
+    draws = torch.as_tensor(tracker_error(np.random.default_rng(0), (20000, 50), 1.0, rho, w))
+    emp = draws.T.cov()
+    assert (emp - m @ m.T).abs().max() < 0.05
+
+
+def test_jitter_matches_a_per_agent_reference(scenes):
+    cfg, graphs = scenes
+    cfg = dataclasses.replace(cfg, history_noise=0.4, history_noise_rate=0.7)
+    batch = batch_of(graphs, cfg)
+    agent = batch["agent"]
+    before = {k: agent[k].clone() for k in ("x", "x_mask", "pos", "heading", "y", "y_mask")}
+    torch.manual_seed(5)
+    sigma = history_noise_scales(agent, cfg)
+    noisy = (sigma > 0).nonzero().view(-1).tolist()
+    eps = torch.randn(len(noisy), tracker_error_matrix(agent.x.size(1) + 1, 0.87, 9).size(1), 2)
+    torch.manual_seed(5)
+    assert jitter_histories(batch, cfg) == len(noisy) > 0
+    assert "lane_anchor" not in agent                       # walked again by the model, from the noisy steps
+    m = tracker_error_matrix(agent.x.size(1) + 1, cfg.history_noise_correlation, cfg.history_noise_smoothing).float()
+    row = {i: j for j, i in enumerate(noisy)}
+    for i in range(agent.num_nodes):
+        x, mask = before["x"][i], before["x_mask"][i]
+        if i not in row:
+            assert torch.equal(agent.x[i], x)
+            continue
+        err = sigma[i] * (m @ eps[row[i]])                  # [T, 2] position errors
+        want = torch.where(mask[:, None], x + (err[1:] - err[:-1]), x)
+        assert torch.allclose(agent.x[i], want, atol=1e-5)
+        limit = cfg.history_noise * (cfg.history_noise_pedestrian if int(agent.object_type[i]) == PED else 1.0)
+        assert 0 < float(sigma[i]) <= limit
+    for k in ("x_mask", "pos", "heading", "y", "y_mask"):  # what the error leaves alone
+        assert torch.equal(agent[k], before[k]), k
+    # the focal agents may be drawn too
+    torch.manual_seed(0)
+    focal = agent.category == FOCAL_CATEGORY
+    assert (history_noise_scales(agent, dataclasses.replace(cfg, history_noise_rate=1.0))[focal] > 0).all()
+
+
+def test_jitter_off_does_nothing_and_never_writes_into_kept_graphs(scenes):
+    cfg, graphs = scenes
+    batch = batch_of(graphs, cfg)
+    agent = batch["agent"]
+    x = agent.x
+    copy = x.clone()
+    assert jitter_histories(batch, cfg) == 0 and agent.x is x and "lane_anchor" in agent   # default: off
+    assert jitter_histories(batch, dataclasses.replace(cfg, history_noise=0.3, history_noise_rate=0.0)) == 0
+    assert jitter_histories(batch, dataclasses.replace(cfg, history_noise=0.3, history_noise_rate=1.0)) > 0
+    assert torch.equal(x, copy) and not torch.equal(agent.x, copy)
+
+
+def test_jitter_config_bounds():
+    for field, bad in [("history_noise", -0.1), ("history_noise_rate", 1.5), ("history_noise_pedestrian", -1.0),
+                       ("history_noise_correlation", 1.0), ("history_noise_smoothing", 0)]:
+        with pytest.raises(ConfigError, match=field):
+            FFINetConfig(**{field: bad})
