@@ -11,9 +11,10 @@ Each run is a full main job (same data, preset and 14-minute budget), its model 
 
 (Table V's baseline: no current fusion, no future feedback, no global fusion.) The current table
 (``docs/measurements.md``) fixes the epochs instead of the budget, so that both rows train as long
-whatever the host's speed: ``python -m ffinet_pyg.main data/sumo-v9 --seed S --minutes 120 --epochs 11
---lr-decay-epoch 10 [baseline flags] --out runs/{b32,tvb32-base}-sS --also-eval ...``. Reads each run's
-``metrics.json`` (the holdout split) and ``also_eval/*.json`` (real scenes), and its epochs from
+whatever the host's speed: ``python -m ffinet_pyg.main data/sumo-v10 --seed S --minutes 120 --epochs 11
+--lr-decay-epoch 10 [baseline flags] --out runs/{v10,tvb10}-sS --also-eval ...``. Reads each run's
+``metrics.json`` (the holdout split) and ``also_eval/*.json`` (real scenes and other roots; a root whose
+name is the run's own ``holdout`` keeps its number, ``02-holdout``), and its epochs from
 ``run/metrics.csv``. ``--keep OLD.json`` carries the runs an earlier call recorded (their folders
 may be gone) into the table, under their labels; a run folder given again replaces its old record,
 and ``--drop DIR`` leaves one out (a run made before a fix, say)::
@@ -43,11 +44,16 @@ REAL = ("minFDE_k6", "minFDE_k1")
 def read_run(path: Path) -> Dict:
     m = json.loads((path / "metrics.json").read_text())
     row = {f"holdout {k}": m.get(k, float("nan")) for k in HOLDOUT}
+    seen = {"holdout"}                  # the run's own split: an --also-eval root of that name keeps its number
     for f in sorted((path / "also_eval").glob("*.json")) if (path / "also_eval").is_dir() else []:
         r = json.loads(f.read_text())
         name = f.stem.split("-", 1)[1] if f.stem[:2].isdigit() else f.stem      # 01-av2-more -> av2-more
+        if name in seen:
+            name = f.stem                                                         # 02-holdout
+        seen.add(name)
         for k in REAL:
-            row[f"{name} {k}"] = r[k]
+            if k in r:
+                row[f"{name} {k}"] = r[k]
     with open(path / "run" / "metrics.csv") as fh:
         epochs = list(csv.DictReader(fh))
     row["epochs"] = len(epochs)

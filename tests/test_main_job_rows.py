@@ -58,3 +58,16 @@ def test_rows_refuse_a_file_that_is_no_table(tmp_path):
     assert r.returncode == 2 and "bad.json" in r.stderr
     r = call()
     assert r.returncode == 2 and "no runs" in r.stderr
+
+
+def test_an_also_eval_root_named_holdout_never_replaces_the_runs_own(tmp_path):
+    a = fake_run(tmp_path, "full-s0", 0, 3.0, 6.0)
+    (Path(a) / "also_eval").mkdir()
+    for i, (stem, k6) in enumerate([("av2", 1.5), ("holdout", 9.0), ("holdout", 8.0)]):
+        Path(a, "also_eval", f"{i:02d}-{stem}.json").write_text(json.dumps({"minFDE_k6": k6, "minFDE_k1": k6 + 1}))
+    out = tmp_path / "t.json"
+    r = call("--run", f"full={a}", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    run = json.loads(out.read_text())["rows"]["full"]["runs"][0]
+    assert run["holdout minFDE_k6"] == 3.0 and run["av2 minFDE_k6"] == 1.5
+    assert run["01-holdout minFDE_k6"] == 9.0 and run["02-holdout minFDE_k6"] == 8.0
