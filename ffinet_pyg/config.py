@@ -282,6 +282,10 @@ class FFINetConfig:
     #: average is what is validated, selected and written as a checkpoint's ``model``; training
     #: goes on from the raw weights (``train_model`` in ``last.pt``). 0: off (paper: no average).
     ema_decay: float = 0.0
+    #: dropout on the agent features between the model's stages (training only): after the
+    #: encoders and current fusion (:math:`\mathbf{e}_i`), after the observation interaction
+    #: (:math:`\mathbf{o}_i`) and before the predictor (:math:`\mathbf{g}_i`). 0: off (paper: none).
+    dropout: float = 0.0
     #: young-track augmentation (training only, ``ffinet_pyg/augment.py``): each training agent
     #: other than the focal one, with this probability, keeps only its last L history step vectors,
     #: L uniform in 1 .. ``young_track_steps``, as if its track had begun then (an agent whose anchor
@@ -321,6 +325,7 @@ class FFINetConfig:
         need(1 <= self.young_track_steps < self.num_hist_steps,
              f"young_track_steps must be in 1 .. {self.num_hist_steps - 1} (history step vectors kept), "
              f"got {self.young_track_steps}")
+        need(0.0 <= self.dropout < 1.0, f"dropout must be in [0, 1) (0: off), got {self.dropout}")
         need(self.history_noise >= 0.0, f"history_noise must be >= 0 (metres; 0: off), got {self.history_noise}")
         need(0.0 <= self.history_noise_rate <= 1.0,
              f"history_noise_rate must be in [0, 1], got {self.history_noise_rate}")

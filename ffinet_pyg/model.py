@@ -107,6 +107,8 @@ class FFINet(nn.Module):
         if cfg.use_global_fusion:
             self.global_fusion = GlobalFusion(h, cfg.num_lane_relations, cfg.l2l_layers, rel, norm,
                                               lane_edge_dim=lane_edge_dim, **block)
+        # between stages, training only; no parameters, so checkpoints are the same either way
+        self.dropout = nn.Dropout(cfg.dropout) if cfg.dropout > 0 else nn.Identity()
         self.predictor = MultiModalPredictor(h, cfg.num_modes, cfg.num_future_steps, norm, cfg.endpoint_scale,
                                              cfg.predictor_input_norm, cfg.control_points,
                                              cfg.score_mode_embedding, rest_start=cfg.kinematic_steps > 0,
@@ -136,7 +138,8 @@ class FFINet(nn.Module):
             z_lane = self.lane_position_encoder((lane.pos / cfg.position_scale).to(dtype))     # z^p_ξ
             p_agent, p_lane = self.current_fusion(z_agent, z_lane, data)               # e^p
             e_agent, e_lane = e_agent + p_agent, e_lane + p_lane                       # Eq. 9
-        o_agent, o_lane = self.observation(e_agent, e_lane, data, **lane_graph)       # Eq. 10
+        o_agent, o_lane = self.observation(self.dropout(e_agent), e_lane, data, **lane_graph)   # Eq. 10
+        o_agent = self.dropout(o_agent)
         anchor = init_anchor = None                                                   # modes', initial's
         if cfg.trajectory_anchor == "constant_velocity":
             anchor = init_anchor = constant_velocity_anchor(agent.x, agent.x_mask, cfg.num_future_steps,
@@ -162,7 +165,7 @@ class FFINet(nn.Module):
         g_agent = f_agent
         if cfg.use_global_fusion:
             g_agent, _ = self.global_fusion(f_agent, o_lane, data, **lane_graph)      # g_i
-        traj, logits = self.predictor(g_agent, anchor)
+        traj, logits = self.predictor(self.dropout(g_agent), anchor)
         return FFINetOutput(traj, logits, init)
 
     def decode(self, out: FFINetOutput) -> FFINetOutput:

@@ -8,6 +8,7 @@ import torch
 from torch_geometric.loader import DataLoader
 
 from ffinet_pyg import FFINet, FFINetConfig, FFINetLoss
+from ffinet_pyg.config import ConfigError
 from ffinet_pyg.data import build_scene_graph, decompose, process_scene, read_map, read_scenario
 from ffinet_pyg.data.decompose import restore_agent_future
 from helpers import transform_scene
@@ -510,3 +511,24 @@ def test_score_steps_let_the_score_head_read_a_mode_before_its_end():
     assert FFINetConfig().score_steps == ()
     with pytest.raises(ValueError, match="score_steps"):
         FFINetConfig(score_steps=(60,))
+
+
+def test_dropout_acts_in_training_only_and_leaves_the_weights_as_they_are(synthetic_graphs):
+    cfg = dataclasses.replace(CFG, dropout=0.3)
+    torch.manual_seed(0)
+    net = FFINet(cfg)
+    torch.manual_seed(0)
+    plain = FFINet(dataclasses.replace(cfg, dropout=0.0))
+    assert isinstance(plain.dropout, torch.nn.Identity)        # off: the stages meet as before
+    state = net.state_dict()
+    assert state.keys() == plain.state_dict().keys()
+    assert all(torch.equal(v, plain.state_dict()[k]) for k, v in state.items())
+    batch = batch_of(synthetic_graphs)
+    net.eval(), plain.eval()
+    with torch.no_grad():
+        assert torch.equal(net(batch).traj, plain(batch).traj)
+        net.train()
+        a, b = net(batch), net(batch)
+    assert not torch.equal(a.traj, b.traj) and torch.isfinite(a.traj).all()
+    with pytest.raises(ConfigError, match="dropout"):
+        FFINetConfig(dropout=1.0)
