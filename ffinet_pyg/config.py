@@ -284,7 +284,8 @@ class FFINetConfig:
     ema_decay: float = 0.0
     #: dropout on the agent features between the model's stages (training only): after the
     #: encoders and current fusion (:math:`\mathbf{e}_i`), after the observation interaction
-    #: (:math:`\mathbf{o}_i`) and before the predictor (:math:`\mathbf{g}_i`). 0: off (paper: none).
+    #: (:math:`\mathbf{o}_i`) and before the predictor (:math:`\mathbf{g}_i`). 0: off (paper: none; 0.1 was
+    #: measured and not kept: the first-ranked mode got worse, docs/measurements.md).
     dropout: float = 0.0
     #: young-track augmentation (training only, ``ffinet_pyg/augment.py``): each training agent
     #: other than the focal one, with this probability, keeps only its last L history step vectors,
