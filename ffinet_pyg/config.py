@@ -159,6 +159,13 @@ class FFINetConfig:
     #: endpoint only). The endpoint alone does not tell a mode that brakes now from one that
     #: brakes late, nor a turn from a lane change that ends at the same point.
     score_steps: Tuple[int, ...] = ()
+    #: the score head also reads each mode's offset from the initial prediction at the same steps,
+    #: MLP^4([p^{k,T_p}, p^{k,T_p} - p^{c,T_p}, ...] / endpoint_scale) (paper: no, the endpoint
+    #: only). The initial prediction is one trajectory regressed on every agent; the offset lets the
+    #: scores weigh a mode by how far it departs from it (3 seeds: holdout minFDE(1) 6.02 against
+    #: 6.43 m, ``docs/measurements.md``, twenty-third session). Only where there is an initial
+    #: prediction: with future feedback off (Table V's baseline) the head reads the modes alone.
+    score_init_offset: bool = True
     #: L2L (and the lane encoder's LaneGCN) get the relative terms (Delta p, Delta theta)
     #: of every lane edge, as Eq. 10 writes phi(o_xi, o_zeta, Delta p, theta) (paper's
     #: reference LaneGCN: False).
@@ -391,6 +398,12 @@ class FFINetConfig:
         return self.use_feedback or self.use_future_interaction or self.use_feedforward
 
     @property
+    def score_reads_init(self) -> bool:
+        """The score head reads each mode's offset from the initial prediction (``score_init_offset``
+        where future feedback makes one)."""
+        return self.score_init_offset and self.use_future_feedback
+
+    @property
     def kinematic_steps(self) -> int:
         """The blend the model applies: ``kinematic_start`` where trajectories have an anchor, else 0."""
         return self.kinematic_start if self.trajectory_anchor != "none" else 0
@@ -493,7 +506,7 @@ PAPER_FAITHFUL: Dict[str, Any] = dict(
     predictor_input_norm=False,
     lane_relative=False, use_object_type=False, cls_loss="max_margin", joint_weight=0.0,
     mode_ranking="probability", heading_window=1, trajectory_points=0, trajectory_anchor="none",
-    kinematic_start=0, ema_decay=0.0, young_track_rate=0.0,
+    kinematic_start=0, ema_decay=0.0, young_track_rate=0.0, score_init_offset=False,
 )
 
 #: What a checkpoint written before these fields existed was trained with.

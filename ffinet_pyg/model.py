@@ -112,7 +112,7 @@ class FFINet(nn.Module):
         self.predictor = MultiModalPredictor(h, cfg.num_modes, cfg.num_future_steps, norm, cfg.endpoint_scale,
                                              cfg.predictor_input_norm, cfg.control_points,
                                              cfg.score_mode_embedding, rest_start=cfg.kinematic_steps > 0,
-                                             score_steps=cfg.score_steps)
+                                             score_steps=cfg.score_steps, init_offset=cfg.score_reads_init)
 
     def forward(self, data) -> FFINetOutput:
         cfg = self.config
@@ -165,7 +165,7 @@ class FFINet(nn.Module):
         g_agent = f_agent
         if cfg.use_global_fusion:
             g_agent, _ = self.global_fusion(f_agent, o_lane, data, **lane_graph)      # g_i
-        traj, logits = self.predictor(self.dropout(g_agent), anchor)
+        traj, logits = self.predictor(self.dropout(g_agent), anchor, init if cfg.score_reads_init else None)
         return FFINetOutput(traj, logits, init)
 
     def decode(self, out: FFINetOutput) -> FFINetOutput:

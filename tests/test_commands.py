@@ -540,7 +540,10 @@ def test_gpu_check_runs_its_whole_check_on_cpu(tmp_path):
 
 def test_graphs_kept_in_memory_train_the_same_run(data_root, tmp_path):
     """``--keep-in-memory on`` (graphs built once, before the first epoch) and ``off`` (rebuilt from
-    the cache every epoch) give the same losses, step for step."""
+    the cache every epoch) give the same losses, step for step: the same steps, scenes and rates,
+    every loss term within float32 rounding (1e-5 relative; the two processes' buffers differ, and
+    CPU matrix kernels may round a last bit differently with them: 1 ulp at the first step with the
+    score head's offsets from the initial prediction), where a wrong anchor or graph is off by far more."""
     runs = {}
     for keep in ("on", "off"):
         run = tmp_path / keep
@@ -548,7 +551,14 @@ def test_graphs_kept_in_memory_train_the_same_run(data_root, tmp_path):
                          "--keep-in-memory", keep, "--workers", 0)
         assert res.returncode == 0, res.stderr
         runs[keep] = read_csv(run / "steps.csv")
-    assert runs["on"] == runs["off"] and len(runs["on"]) >= 4
+    assert len(runs["on"]) == len(runs["off"]) >= 4
+    for a, b in zip(runs["on"], runs["off"]):
+        assert a.keys() == b.keys()
+        for k in a:
+            if k in ("epoch", "step", "scenes", "lr"):
+                assert a[k] == b[k], (k, a, b)
+            else:
+                assert float(a[k]) == pytest.approx(float(b[k]), rel=1e-5, abs=1e-6), (k, a, b)
 
 
 def test_min_epochs_makes_every_epoch_the_planned_number_of_batches(data_root, tmp_path, monkeypatch):

@@ -506,8 +506,9 @@ def test_score_steps_let_the_score_head_read_a_mode_before_its_end():
     points = torch.cat([traj[:, :, 29], traj[:, :, 9], traj[:, :, 19]], -1) / shaped.endpoint_scale
     ref = shaped.score(torch.cat([shaped.endpoint(points), g[:, None].expand(-1, 4, -1)], -1)).squeeze(-1)
     assert torch.allclose(score, ref, atol=1e-6)
-    # from the config; the default (the paper's endpoint-only head) is unchanged
-    assert FFINet(FFINetConfig(hidden=16, score_steps=(10, 30))).predictor.endpoint[0].in_features == 6
+    # from the config (score_steps is off by default; the offsets from the initial prediction are on)
+    assert FFINet(FFINetConfig(hidden=16, score_steps=(10, 30), score_init_offset=False)).predictor.endpoint[0].in_features == 6
+    assert FFINet(FFINetConfig(hidden=16, score_steps=(10, 30))).predictor.endpoint[0].in_features == 12   # + offsets
     assert FFINetConfig().score_steps == ()
     with pytest.raises(ValueError, match="score_steps"):
         FFINetConfig(score_steps=(60,))
@@ -532,3 +533,42 @@ def test_dropout_acts_in_training_only_and_leaves_the_weights_as_they_are(synthe
     assert not torch.equal(a.traj, b.traj) and torch.isfinite(a.traj).all()
     with pytest.raises(ConfigError, match="dropout"):
         FFINetConfig(dropout=1.0)
+
+
+def test_score_init_offset_reads_each_mode_against_the_initial_prediction(synthetic_graphs):
+    """With init_offset the score is the MLPs of [p^T, p^T - p^c_T] / scale and g (by hand): moving the
+    initial prediction alone moves the scores, and no score gradient reaches it; in the full model
+    the option needs future feedback and trains end to end."""
+    from ffinet_pyg.modules.predictor import MultiModalPredictor
+
+    torch.manual_seed(0)
+    head = MultiModalPredictor(16, 4, 30, trajectory_points=6, init_offset=True)
+    assert head.endpoint[0].in_features == 4
+    g = torch.randn(5, 16)
+    anchor = torch.randn(5, 4, 30, 2).cumsum(2)
+    init = torch.randn(5, 30, 2, requires_grad=True)
+    traj, score = head(g, anchor, init)
+    end = traj[:, :, 29]
+    points = torch.cat([end, end - init[:, None, 29]], -1) / head.endpoint_scale
+    ref = head.score(torch.cat([head.endpoint(points), g[:, None].expand(-1, 4, -1)], -1)).squeeze(-1)
+    assert torch.allclose(score, ref, atol=1e-6)
+    moved = init.detach().clone()
+    moved[:, 29] += 5.0
+    t2, s2 = head(g, anchor, moved)
+    assert torch.equal(t2, traj) and not torch.allclose(s2, score)
+    score.sum().backward()
+    assert init.grad is None                                    # detached, as the endpoint is
+    with pytest.raises(ValueError, match="initial prediction"):
+        head(g, anchor)
+    # from the config: on by default where future feedback makes an initial prediction; without
+    # one (Table V's baseline) and in the paper's reading the head reads the modes alone
+    assert FFINetConfig().score_reads_init and not FFINetConfig.paper_faithful().score_reads_init
+    no_ff = FFINetConfig(hidden=32, use_feedback=False, use_future_interaction=False, use_feedforward=False)
+    assert no_ff.score_init_offset and not no_ff.score_reads_init
+    assert FFINet(no_ff).predictor.endpoint[0].in_features == 2
+    net = FFINet(dataclasses.replace(SMALL, score_init_offset=True))
+    assert net.predictor.endpoint[0].in_features == 4
+    out = net(batch_of(synthetic_graphs))
+    out.logits.sum().backward()
+    assert torch.isfinite(out.logits).all()
+    assert net.predictor.endpoint[0].weight.grad is not None

@@ -90,6 +90,16 @@ beside its endpoint,
 so that two modes that end alike but get there differently (one braking now, one late; a turn and a
 lane change) score apart. They are detached as the endpoint is.
 
+With ``init_offset`` (config ``score_init_offset``) each of those positions comes with its offset from
+the initial prediction :math:`\hat{\mathbf{p}}^{c}_i` of future feedback at the same step,
+
+.. math::
+    s^k_i = \operatorname{MLP}^3([\operatorname{MLP}^4([\hat{\mathbf{p}}^{k,T_p}_i,
+    \hat{\mathbf{p}}^{k,T_p}_i - \hat{\mathbf{p}}^{c,T_p}_i, \dots]), \mathbf{g}_i]),
+
+both detached: the scores can weigh a mode by how far it departs from the one trajectory regressed
+on the agent's own motion, and no score gradient reaches either trajectory.
+
 Which mode ranks first is a decoding choice the paper leaves to the argmax of the scores.
 :func:`rank_min_risk` instead gives the top score to the mode of least expected endpoint
 error under the predicted mixture (a minimum-Bayes-risk choice):
@@ -220,7 +230,8 @@ class MultiModalPredictor(nn.Module):
 
     def __init__(self, hidden: int, num_modes: int, num_future_steps: int, norm: str = "layer",
                  endpoint_scale: float = 1.0, input_norm: bool = False, trajectory_points: int = 0,
-                 mode_embedding: bool = False, rest_start: bool = False, score_steps=()) -> None:
+                 mode_embedding: bool = False, rest_start: bool = False, score_steps=(),
+                 init_offset: bool = False) -> None:
         super().__init__()
         self.input_norm = make_norm(norm, hidden) if input_norm else None
         self.num_modes = num_modes
@@ -233,14 +244,17 @@ class MultiModalPredictor(nn.Module):
         self.branches = nn.ModuleList([MLP3(hidden, hidden, 2 * outputs, norm) for _ in range(num_modes)])
         # the future steps read by the score head: the endpoint first, then ``score_steps`` (1-based)
         self.score_index = [num_future_steps - 1] + [int(k) - 1 for k in score_steps]
-        self.endpoint = MLP2(2 * len(self.score_index), hidden)          # MLP^4
+        self.init_offset = bool(init_offset)
+        self.endpoint = MLP2(2 * len(self.score_index) * (2 if init_offset else 1), hidden)   # MLP^4
         self.score = MLP3(2 * hidden, hidden, 1, norm)
         # m_k: zero at the start, so an untrained head scores as the paper's does
         self.mode_embedding = nn.Parameter(torch.zeros(num_modes, hidden)) if mode_embedding else None
 
-    def forward(self, g: Tensor, anchor: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
+    def forward(self, g: Tensor, anchor: Optional[Tensor] = None,
+                init: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
         """``anchor`` (optional): a rollout every mode is a residual on, ``[N, T_p, 2]``, or one
-        per mode, ``[N, K, T_p, 2]``."""
+        per mode, ``[N, K, T_p, 2]``. ``init [N, T_p, 2]``: the initial prediction, required with
+        ``init_offset``."""
         if self.input_norm is not None:
             g = self.input_norm(g)
         raw = torch.stack([b(g) for b in self.branches], 1)
@@ -250,7 +264,13 @@ class MultiModalPredictor(nn.Module):
             traj = raw.view(g.size(0), self.num_modes, self.num_future_steps, 2).float().cumsum(2)
         if anchor is not None:
             traj = traj + (anchor.unsqueeze(1) if anchor.dim() == 3 else anchor)
-        points = traj[:, :, self.score_index].detach().flatten(2)                         # [N, K, 2P]
+        points = traj[:, :, self.score_index].detach()                                    # [N, K, P, 2]
+        if self.init_offset:
+            if init is None:
+                raise ValueError("init_offset: the score head needs the initial prediction (init)")
+            offset = points - init[:, self.score_index].detach().float().unsqueeze(1)
+            points = torch.cat([points, offset], 2)                                       # [N, K, 2P, 2]
+        points = points.flatten(2)                                                         # [N, K, 2P | 4P]
         end = self.endpoint((points / self.endpoint_scale).to(g.dtype))                   # [N, K, H]
         if self.mode_embedding is not None:
             end = end + self.mode_embedding.to(end.dtype)                                  # + m_k
