@@ -246,7 +246,8 @@ def test_each_ablation_switch_removes_exactly_its_module():
         - _count(full.lane_position_encoder),
         "feedback_future": n_full - ri,
         "feedback_only": n_full - 2 * ri,
-        "no_future_feedback": n_full - _count(ff),
+        # and the score head's offsets from the initial prediction (2 inputs of MLP^4's first layer)
+        "no_future_feedback": n_full - _count(ff) - 2 * CFG.hidden,
     }
     for name, n in expected.items():
         got = FFINet(dataclasses.replace(CFG, **ABLATIONS[name])).num_parameters()
@@ -407,15 +408,18 @@ def _actornet_reference(enc, seq):
     return enc.temporal(res(enc.output, out).flatten(1))
 
 
-@pytest.mark.parametrize("steps,channels", [(49, (32, 64, 128)), (60, (16, 32, 32)), (7, (8, 8))])
-def test_trajectory_encoder_equals_the_plain_1d_actornet(steps, channels):
+@pytest.mark.parametrize("steps,channels,batch", [(49, (32, 64, 128), 9), (60, (16, 32, 32), 9), (7, (8, 8), 9),
+                                                   (60, (8, 16, 16), 25)])
+def test_trajectory_encoder_equals_the_plain_1d_actornet(steps, channels, batch):
     """The channels-last ``conv2d`` form of the trajectory encoder is LaneGCN's 1D ActorNet:
-    same outputs and same gradients for every parameter and the input, odd lengths included."""
+    same outputs and same gradients for every parameter and the input, odd lengths included.
+    (60, (8, 16, 16), 25): where torch's own strided 1x1 channels-last conv aborted the process in
+    its backward (2 threads, AVX-512 AMD EPYC; ``Conv1dBlock.forward``)."""
     from ffinet_pyg.modules.encoders import TrajectoryEncoder
 
     torch.manual_seed(0)
     enc = TrajectoryEncoder(3, steps, 32, channels)
-    seq = torch.randn(9, steps, 3)
+    seq = torch.randn(batch, steps, 3)
     a, b = seq.clone().requires_grad_(), seq.clone().requires_grad_()
     got, want = enc(a), _actornet_reference(enc, b)
     torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-5)

@@ -54,7 +54,14 @@ class Conv1dBlock(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         conv = self.conv
-        x = F.conv2d(x, conv.weight.unsqueeze(2), stride=(1, conv.stride[0]), padding=(0, conv.padding[0]))
+        stride = conv.stride[0]
+        if conv.kernel_size[0] == 1 and stride > 1:
+            # a strided 1x1 conv is a pointwise conv of every stride-th step. Written that way because
+            # torch 2.13's oneDNN backward of the strided 1x1 conv on channels-last rows corrupts the
+            # heap on an AVX-512 AMD EPYC (Zen 5) with 2 threads, an odd batch and <= 8 input channels
+            # (the process aborts; tested in tests/test_encoders.py)
+            x, stride = x[..., ::stride], 1
+        x = F.conv2d(x, conv.weight.unsqueeze(2), stride=(1, stride), padding=(0, conv.padding[0]))
         x = self.norm(x)
         return torch.relu(x) if self.act else x
 
