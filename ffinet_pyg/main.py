@@ -42,7 +42,9 @@ from .sim.scenarios import GENERATOR_VERSION
 #: CPU-sized model for the bounded main job: the paper's architecture, narrower (hidden 32, and
 #: trajectory / future encoder pyramids of 16, 32, 32 channels instead of ActorNet's 32, 64, 128,
 #: which were a third of a step at this width) and with coarser lane nodes (5 centerline points a
-#: segment). The budget decides how many epochs run, 12 at most, and the last that fits runs at
+#: segment). The budget decides how many epochs run, 16 at most (12 until 2026-12-24: an AVX-512 host
+#: trained 12 in 10.7 of its 14 minutes; 15 fixed epochs against 11, seeds 0-2, holdout minFDE(6) / (1)
+#: 2.57 / 5.79 against 2.64 / 6.02, ``docs/measurements.md``), and the last that fits runs at
 #: the decayed learning rate (the paper's step schedule, shortened; ``train --time-limit``). On a
 #: 2-core AMD EPYC (AVX2) an epoch of the default data takes 1.1-1.7 minutes with its
 #: validation at batch 32, by the hour, so 8-12 fit the 14-minute budget; a 2.0 GHz Xeon without AMX fits 3. The cap was 6
@@ -63,7 +65,7 @@ from .sim.scenarios import GENERATOR_VERSION
 #: its budget, each is a random subset of the training scenes (``train --min-epochs``)
 MIN_EPOCHS = 3
 CPU_PRESET = dict(hidden=32, lane_points=5, actor_channels=(16, 32, 32), batch_size=32,
-                  short_run_batch_size=16, epochs=12, lr_decay_epoch=11)
+                  short_run_batch_size=16, epochs=16, lr_decay_epoch=15)
 #: versioned with the generator (``sim.scenarios.GENERATOR_VERSION``): data of an older generator
 #: under another name is left as it is, never mixed in or overwritten
 DEFAULT_DATA = Path(f"data/sumo-v{GENERATOR_VERSION}")
