@@ -165,7 +165,7 @@ class FFINet(nn.Module):
         g_agent = f_agent
         if cfg.use_global_fusion:
             g_agent, _ = self.global_fusion(f_agent, o_lane, data, **lane_graph)      # g_i
-        traj, logits = self.predictor(self.dropout(g_agent), anchor, init if cfg.score_reads_init else None)
+        traj, logits = self.predictor(self.dropout(g_agent), anchor, init)
         return FFINetOutput(traj, logits, init)
 
     def decode(self, out: FFINetOutput) -> FFINetOutput:

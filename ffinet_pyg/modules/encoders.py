@@ -59,7 +59,7 @@ class Conv1dBlock(nn.Module):
             # a strided 1x1 conv is a pointwise conv of every stride-th step. Written that way because
             # torch 2.13's oneDNN backward of the strided 1x1 conv on channels-last rows corrupts the
             # heap on an AVX-512 AMD EPYC (Zen 5) with 2 threads, an odd batch and <= 8 input channels
-            # (the process aborts; tested in tests/test_encoders.py)
+            # (the process aborts; tested in tests/test_model.py, the ActorNet reference)
             x, stride = x[..., ::stride], 1
         x = F.conv2d(x, conv.weight.unsqueeze(2), stride=(1, stride), padding=(0, conv.padding[0]))
         x = self.norm(x)

@@ -253,8 +253,8 @@ class MultiModalPredictor(nn.Module):
     def forward(self, g: Tensor, anchor: Optional[Tensor] = None,
                 init: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
         """``anchor`` (optional): a rollout every mode is a residual on, ``[N, T_p, 2]``, or one
-        per mode, ``[N, K, T_p, 2]``. ``init [N, T_p, 2]``: the initial prediction, required with
-        ``init_offset``."""
+        per mode, ``[N, K, T_p, 2]``. ``init [N, T_p, 2]``: the initial prediction, read with
+        ``init_offset`` (required then) and ignored without."""
         if self.input_norm is not None:
             g = self.input_norm(g)
         raw = torch.stack([b(g) for b in self.branches], 1)
